@@ -1,0 +1,123 @@
+"""The simulation: one step API over physics, sensors, attacks, estimator and autopilot.
+
+    sim = Simulation(airframe="x500", seed=1)
+    sim.reset(airborne_alt=5.0)
+    sim.autopilot.set_target(PositionTarget(pos=np.array([10.0, 0, -5])))
+    sim.step(8)            # eight physics steps = 1/30 s
+
+``injection`` chooses where attacks act (DESIGN.md): ``"estimator"`` - the attacked
+sensors feed the one estimator that both the autopilot and the telemetry use;
+``"observation"`` - the autopilot flies on an estimator fed with clean sensors and only
+the telemetry estimate (``sim.estimate``) is spoofed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from simulator.airframe import Airframe, load_airframe
+from simulator.attacks import AttackSchedule, AttackState, apply_attack
+from simulator.autopilot import Autopilot, AutopilotParams, Mode
+from simulator.estimator import EstimatedState, Estimator, EstimatorConfig
+from simulator.physics import QuadPhysics, TrueState
+from simulator.sensors import SensorConfig, SensorReadings, SensorSuite
+
+INJECTIONS = ("estimator", "observation")
+
+
+class Simulation:
+    def __init__(self, airframe: str | Airframe = "x500", seed: int = 0, physics_hz: float = 240.0,
+                 injection: str = "estimator", gui: bool = False,
+                 sensor_config: SensorConfig | None = None,
+                 estimator_config: EstimatorConfig | None = None,
+                 autopilot_params: AutopilotParams | None = None) -> None:
+        if injection not in INJECTIONS:
+            raise ValueError(f"injection must be one of {INJECTIONS}, got {injection!r}")
+        self.airframe = airframe if isinstance(airframe, Airframe) else load_airframe(airframe)
+        self.dt = 1.0 / physics_hz
+        self.injection = injection
+        self.physics = QuadPhysics(self.airframe, self.dt, gui=gui)
+        self.sensors = SensorSuite(physics_hz, seed, sensor_config)
+        self.estimator = Estimator(self.dt, estimator_config)
+        self._clean_estimator = Estimator(self.dt, estimator_config) if injection == "observation" else None
+        self.autopilot = Autopilot(self.airframe, physics_hz, params=autopilot_params)
+        self.schedule = AttackSchedule()
+        self.attack_state = AttackState()
+        self.readings: SensorReadings = self.sensors.readings
+        self.seed = seed
+        self.time = 0.0
+        self.steps = 0
+        self.reset(seed)
+
+    # ------------------------------------------------------------------
+    def reset(self, seed: int | None = None, start_ned: tuple[float, float, float] = (0.0, 0.0, 0.0),
+              yaw: float = 0.0, airborne_alt: float | None = None,
+              schedule: AttackSchedule | None = None) -> None:
+        """Start a new run; with ``airborne_alt`` the vehicle starts hovering, armed, in HOLD."""
+        if seed is not None:
+            self.seed = seed
+        self.sensors.reset(self.seed)
+        self.schedule = schedule if schedule is not None else AttackSchedule()
+        pos = np.array(start_ned, dtype=float)
+        airborne = airborne_alt is not None
+        if airborne:
+            pos[2] = -float(airborne_alt)
+        self.physics.reset(pos, yaw, self.airframe.hover_rotor_speed if airborne else 0.0)
+        truth = self.physics.state
+        for est in (self.estimator, self._clean_estimator):
+            if est is not None:
+                est.reset(truth.pos, yaw)
+        home = truth.pos.copy()
+        home[2] = 0.0 if airborne else truth.pos[2]
+        self.autopilot.reset(armed=airborne, mode=Mode.HOLD, hold_pos=truth.pos, yaw=yaw, landed=not airborne)
+        self.autopilot.home = home
+        self.time = 0.0
+        self.steps = 0
+        self.attack_state = AttackState()
+        self.readings = self.sensors.readings
+        self._est_for_control = self.estimator.state
+
+    def close(self) -> None:
+        self.physics.close()
+
+    # ------------------------------------------------------------------
+    @property
+    def truth(self) -> TrueState:
+        return self.physics.state
+
+    @property
+    def estimate(self) -> EstimatedState:
+        """The estimate the vehicle reports (MAVLink telemetry, O_t)."""
+        return self.estimator.state
+
+    @property
+    def control_estimate(self) -> EstimatedState:
+        """The estimate the autopilot's loops fly on."""
+        return self._est_for_control
+
+    def attack_time(self) -> float | None:
+        """Time on the schedule's clock (None while it has not started)."""
+        if self.schedule.reference == "arming":
+            t0 = self.autopilot.arm_time
+            return None if t0 is None else self.autopilot.time - t0
+        return self.time
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps."""
+        ap, est, clean_est = self.autopilot, self.estimator, self._clean_estimator
+        for _ in range(n):
+            truth = self.physics.state
+            clean = self.sensors.sample(truth)
+            ta = self.attack_time()
+            st = self.schedule.evaluate(ta) if (ta is not None and self.schedule.specs) else AttackState()
+            self.attack_state = st
+            attacked = apply_attack(clean, st)
+            self.readings = attacked
+            e = est.update(attacked)
+            if clean_est is not None:
+                e = clean_est.update(clean)
+            self._est_for_control = e
+            cmd = ap.update(e)
+            self.physics.step(cmd)
+            self.time += self.dt
+            self.steps += 1

@@ -1,0 +1,192 @@
+"""``armor/GoalReach-v0``: reach a random 3D goal while sensors may be spoofed.
+
+Observation O_t and privileged X_t come from the observation contract
+(``armor_mav.observation``). The action is a bounded position-setpoint offset handed to
+the emulated autopilot, which flies it with its cascaded PID on its own estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from armor_mav import observation as oc
+from simulator.attacks import FAMILIES, AttackSchedule, ScenarioError, load_scenario, sample_attack
+from simulator.autopilot import Mode, PositionTarget
+from simulator.world import Simulation
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Coefficients of the paper's Eq. 2 (plus a crash penalty, which Eq. 2 leaves open).
+
+    r_t = R_goal exp(-lambda ||p_t - g||) - alpha ||p_t - p_{t-1}|| - beta tilt_t
+          - gamma ||a_t - a_{t-1}||^2
+    """
+
+    r_goal: float = 1.0
+    lam: float = 0.25  # 1/m
+    alpha: float = 0.05  # per metre moved in one step
+    beta: float = 0.2  # per rad of tilt
+    gamma: float = 0.02  # per unit^2 action change
+    crash_penalty: float = 100.0
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """The safety bounds whose violation is a crash (true state)."""
+
+    min_alt: float = 0.3  # m: lower is a ground impact when airborne
+    max_alt: float = 40.0
+    max_xy: float = 80.0  # m from the start
+    max_tilt: float = 1.2  # rad
+
+
+AttackArg = str | list | tuple | None
+
+
+def parse_attack(attack: AttackArg) -> list[str] | Path | None:
+    """Normalise the env's ``attack`` argument: None (sample), [] (none), families, or a file."""
+    if attack is None:
+        return None
+    if isinstance(attack, str):
+        if attack == "none":
+            return []
+        if attack in FAMILIES:
+            return [attack]
+        if attack.endswith(".toml") or Path(attack).is_file():
+            return Path(attack)
+        if "+" in attack:
+            return parse_attack(attack.split("+"))
+        raise ScenarioError(
+            f"unknown attack {attack!r}: use 'none', a family ({', '.join(FAMILIES)}), "
+            "a list of families, or a scenario file"
+        )
+    fams = list(attack)
+    for f in fams:
+        if f not in FAMILIES:
+            raise ScenarioError(f"unknown attack family {f!r}; expected one of {', '.join(FAMILIES)}")
+    return fams
+
+
+class GoalReachEnv(gym.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, attack: AttackArg = None, injection: str = "estimator", airframe: str = "x500",
+                 episode_s: float = 80.0, attack_start: tuple[float, float] = (2.0, 10.0),
+                 max_attack_s: float | None = None, goal_distance: tuple[float, float] = (5.0, 20.0),
+                 reward: RewardConfig | None = None, bounds: Bounds | None = None,
+                 families: tuple[str, ...] | None = None, p_no_attack: float | None = None) -> None:
+        self.attack = parse_attack(attack)
+        self.families = tuple(families or FAMILIES)
+        self.p_no_attack = 1.0 / (len(self.families) + 1) if p_no_attack is None else p_no_attack
+        self.injection = injection
+        self.airframe = airframe
+        self.episode_s = episode_s
+        self.attack_start = attack_start
+        self.max_attack_s = max_attack_s
+        self.goal_distance = goal_distance
+        self.reward_cfg = reward or RewardConfig()
+        self.bounds = bounds or Bounds()
+        self.physics_per_step = 8  # 240 Hz physics, 30 Hz control
+        self.max_steps = int(round(episode_s * oc.CONTROL_HZ))
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (oc.OBS_DIM,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (oc.ACTION_DIM,), np.float32)
+        self.sim: Simulation | None = None
+        self.goal = np.zeros(3)
+        self.forced_schedule: AttackSchedule | None = None  # set by RARL's adversary
+
+    # ------------------------------------------------------------------
+    def _schedule(self, rng: np.random.Generator) -> AttackSchedule:
+        if self.forced_schedule is not None:
+            return self.forced_schedule
+        if isinstance(self.attack, Path):
+            return load_scenario(self.attack)
+        fams = self.attack
+        if fams is None:
+            if rng.random() < self.p_no_attack:
+                fams = []
+            else:
+                fams = [self.families[int(rng.integers(len(self.families)))]]
+        specs = [sample_attack(f, rng, self.attack_start, self.max_attack_s) for f in fams]
+        return AttackSchedule(specs)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        if self.sim is None:
+            self.sim = Simulation(self.airframe, seed=int(rng.integers(2**31)), injection=self.injection)
+        alt = float(rng.uniform(4.0, 8.0))
+        heading = rng.uniform(0, 2 * math.pi)
+        dist = rng.uniform(*self.goal_distance)
+        self.goal = np.array([dist * math.cos(heading), dist * math.sin(heading), -rng.uniform(3.0, 12.0)])
+        self.schedule = self._schedule(rng)
+        self.sim.reset(seed=int(rng.integers(2**31)), airborne_alt=alt, schedule=self.schedule)
+        self.sim.autopilot.set_target(PositionTarget(pos=self.sim.truth.pos.copy()))
+        self.sim.autopilot.set_mode(Mode.OFFBOARD, self.sim.estimate)
+        self.steps = 0
+        self.prev_action = np.zeros(3)
+        self.prev_pos = self.sim.truth.pos.copy()
+        self.start_xy = self.sim.truth.pos[:2].copy()
+        return self._obs(), self._info(crashed=False)
+
+    def _obs(self) -> np.ndarray:
+        e = self.sim.estimate
+        return oc.build_observation(e.pos, e.vel, e.euler, e.rates, self.goal)
+
+    def true_obs(self) -> np.ndarray:
+        from simulator.rotations import euler_from_matrix
+
+        t = self.sim.truth
+        return oc.build_observation(t.pos, t.vel, euler_from_matrix(t.rot), t.rates, self.goal)
+
+    def _info(self, crashed: bool) -> dict:
+        st = self.sim.attack_state
+        dist = float(np.linalg.norm(self.sim.truth.pos - self.goal))
+        return {
+            "true_obs": self.true_obs(),
+            "privileged": oc.build_privileged(st),
+            "attack_label": oc.attack_label(st.active),
+            "attack_active": st.active,
+            "distance": dist,
+            "crashed": crashed,
+            "success_5m": dist <= 5.0 and not crashed,
+            "success_0p5m": dist <= 0.5 and not crashed,
+        }
+
+    def _crashed(self) -> bool:
+        t, b = self.sim.truth, self.bounds
+        alt = -t.pos[2]
+        tilt = math.acos(max(-1.0, min(1.0, t.rot[2, 2])))
+        off = math.hypot(*(t.pos[:2] - self.start_xy))
+        return bool(alt < b.min_alt or t.on_ground or alt > b.max_alt or off > b.max_xy or tilt > b.max_tilt)
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        sim = self.sim
+        sp = oc.setpoint_from_action(sim.estimate.pos, a)
+        sim.autopilot.set_target(PositionTarget(pos=sp, yaw=0.0))
+        sim.step(self.physics_per_step)
+        self.steps += 1
+        crashed = self._crashed()
+        t = sim.truth
+        c = self.reward_cfg
+        dist = float(np.linalg.norm(t.pos - self.goal))
+        tilt = math.acos(max(-1.0, min(1.0, t.rot[2, 2])))
+        r = (c.r_goal * math.exp(-c.lam * dist) - c.alpha * float(np.linalg.norm(t.pos - self.prev_pos))
+             - c.beta * tilt - c.gamma * float(np.sum((a - self.prev_action) ** 2)))
+        if crashed:
+            r -= c.crash_penalty
+        self.prev_action = a
+        self.prev_pos = t.pos.copy()
+        truncated = self.steps >= self.max_steps
+        return self._obs(), float(r), crashed, truncated, self._info(crashed)
+
+    def close(self) -> None:
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None
