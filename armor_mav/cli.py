@@ -1,40 +1,25 @@
-"""The ``armor-mav`` command line. Sub-commands import their heavy parts lazily."""
+"""The ``armor-mav`` command line: sub-commands live in ``armor_mav.commands``."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import pkgutil
 import sys
 
-from armor_mav import __version__
+from armor_mav import __version__, commands
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from armor_mav.scripted_flight import fly
-
-    r = fly(scenario=args.scenario, airframe=args.airframe, seed=args.seed, injection=args.injection)
-    print(f"armor-mav {__version__} scripted flight ({args.airframe}, seed {args.seed}"
-          f"{', scenario ' + args.scenario if args.scenario else ''})")
-    for line in r["events"]:
-        print("  " + line)
-    t, e, g = r["truth_at_target"], r["estimate_at_target"], r["target_ned"]
-    print(f"target       N {g[0]:7.2f}  E {g[1]:7.2f}  D {g[2]:7.2f}")
-    print(f"estimate     N {e[0]:7.2f}  E {e[1]:7.2f}  D {e[2]:7.2f}")
-    print(f"truth        N {t[0]:7.2f}  E {t[1]:7.2f}  D {t[2]:7.2f}")
-    print(f"true error at target {r['true_error_m']:.2f} m; largest estimate error {r['max_estimate_error_m']:.2f} m")
-    print(f"landed {r['landed']}, armed at end {r['armed_at_end']}, {r['sim_time_s']:.0f} s simulated")
-    return 0
+class UserError(Exception):
+    """A problem with what the user gave us: printed as one line, exit status 2."""
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="armor-mav", description=__doc__)
+    ap = argparse.ArgumentParser(prog="armor-mav", description="ARMOR attack-resilient UAV control over MAVLink")
     ap.add_argument("--version", action="version", version=f"armor-mav {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-    d = sub.add_parser("demo", help="fly a short scripted mission of the emulated autopilot")
-    d.add_argument("--scenario", help="attack scenario TOML (times relative to arming)")
-    d.add_argument("--airframe", default="x500")
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--injection", choices=("estimator", "observation"), default="estimator")
-    d.set_defaults(func=_cmd_demo)
+    for m in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        importlib.import_module(f"armor_mav.commands.{m.name}").register(sub)
     return ap
 
 
@@ -48,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
-    except (ValueError, FileNotFoundError, OSError) as e:
+    except (UserError, ValueError, FileNotFoundError, OSError) as e:
         print(f"armor-mav: error: {e}", file=sys.stderr)
         return 2
 
