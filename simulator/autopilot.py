@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -20,7 +20,7 @@ from simulator.estimator import EstimatedState
 from simulator.rotations import cross, matrix_from_euler, wrap_angle
 
 
-class Mode(str, Enum):
+class Mode(StrEnum):
     HOLD = "hold"
     TAKEOFF = "takeoff"
     LAND = "land"
