@@ -40,7 +40,7 @@ MAX_DURATION = {"gps": 60.0, "gyro": 60.0, "accel": 30.0, "mag": 60.0, "flow": 3
 PATTERNS = {"gps": ("drift", "ramp", "stair"), "gyro": ("oscillatory",),
             "accel": ("oscillatory",), "mag": ("random",), "flow": ("random",)}
 RATE_RANGE = {"drift": (0.2, 5.0), "ramp": (0.01, 1.0)}  # m/s of GPS offset growth
-STEP_RANGE = (0.1, 5.0)  # m per stair step
+STEP_RANGE = (0.1, 20.0)  # m per stair step (at most the magnitude)
 PERIOD_RANGE = (0.5, 20.0)  # s between stair steps
 FREQUENCY_RANGE = (0.05, 5.0)  # Hz, oscillatory attacks
 HOLD_RANGE = (0.05, 5.0)  # s, how long a random bias is held before it is resampled
@@ -297,8 +297,8 @@ def apply_attack(clean: SensorReadings, st: AttackState) -> SensorReadings:
         r.gps_pos = clean.gps_pos + st.gps_pos
         r.gps_vel = clean.gps_vel + st.gps_vel
     if "gyro" in st.active:
-        r.gyro = clean.gyro + st.gyro_rate
         r.attitude_offset = st.gyro_att.copy()
+        r.rate_offset = st.gyro_rate.copy()
     if "accel" in st.active:
         r.accel = clean.accel + st.accel
     if "mag" in st.active:

@@ -135,5 +135,5 @@ class Estimator:
         st.vel = self.vel.copy()
         st.rot = rot_out
         st.euler = (roll, pitch, yaw)
-        st.rates = r.gyro.copy()
+        st.rates = r.gyro + r.rate_offset
         return st

@@ -48,6 +48,7 @@ class SensorReadings:
     # orientation error injected by gyroscope tampering (roll, pitch, yaw rad); the
     # estimator's attitude output carries it (see attacks.apply_attack)
     attitude_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    rate_offset: np.ndarray = field(default_factory=lambda: np.zeros(3))  # its time derivative (rad/s)
     new_gps: bool = False
     new_baro: bool = False
     new_mag: bool = False

@@ -1,0 +1,23 @@
+import numpy as np
+import pytest
+
+from simulator import Simulation
+
+
+@pytest.fixture
+def sim():
+    s = Simulation("x500", seed=7)
+    yield s
+    s.close()
+
+
+def fly(sim: Simulation, seconds: float, target=None, record=None) -> None:
+    """Advance the simulation, refreshing an offboard position target at 30 Hz."""
+    from simulator.autopilot import PositionTarget
+
+    for i in range(int(round(seconds * 240))):
+        if target is not None and i % 8 == 0:
+            sim.autopilot.set_target(PositionTarget(pos=np.asarray(target, float)))
+        sim.step(1)
+        if record is not None:
+            record(sim)

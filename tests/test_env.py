@@ -1,0 +1,116 @@
+"""The gymnasium env: registration, checker, contract, attacks, vectorisation."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import training  # noqa: F401  (registers armor/GoalReach-v0)
+from armor_mav import observation as oc
+from simulator.attacks import ScenarioError
+
+
+def test_env_checker_passes():
+    env = gym.make("armor/GoalReach-v0")
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+def test_observation_contract_and_info():
+    env = gym.make("armor/GoalReach-v0", attack="gps", attack_start=(0.5, 0.6))
+    obs, info = env.reset(seed=1)
+    assert obs.shape == (oc.OBS_DIM,) and obs.dtype == np.float32
+    goal = env.unwrapped.goal
+    assert np.allclose(obs[:3], env.unwrapped.sim.estimate.pos - goal, atol=1e-5)
+    for _ in range(60):
+        obs, r, term, trunc, info = env.step(np.zeros(3, np.float32))
+    x = info["privileged"]
+    assert x.shape == (oc.PRIV_DIM,) and x[0] == 1.0 and x[1:5].sum() == 0  # GPS is the attacked sensor
+    assert np.all(x[5:11] == 1.0)  # position and velocity corrupted
+    assert np.linalg.norm(x[17:20]) > 0.5  # the GPS bias, in metres
+    assert x[32] > 0 and x[33] > 0  # elapsed and remaining time
+    assert info["attack_label"][oc.ATTACK_CLASSES.index("gps")] == 1.0
+    # the observation is spoofed, the ground-truth observation is not
+    assert np.linalg.norm(obs[:3] - info["true_obs"][:3]) > 0.5
+    env.close()
+
+
+def test_pid_reaches_goal_without_attack_and_reward_is_eq2():
+    env = gym.make("armor/GoalReach-v0", attack="none", episode_s=30.0)
+    obs, _ = env.reset(seed=4)
+    rewards = []
+    while True:
+        obs, r, term, trunc, info = env.step(oc.action_towards(obs))
+        rewards.append(r)
+        if term or trunc:
+            break
+    assert not info["crashed"] and info["success_0p5m"]
+    assert len(rewards) == 30 * 30
+    assert 0.9 < rewards[-1] <= 1.0  # near the goal, hovering: R_goal exp(-lambda d) minus tiny penalties
+    env.close()
+
+
+def test_crash_terminates_with_penalty():
+    env = gym.make("armor/GoalReach-v0", attack="none")
+    env.reset(seed=0)
+    env.unwrapped.sim.autopilot.disarm(force=True)
+    for _ in range(200):
+        _, r, term, trunc, info = env.step(np.zeros(3, np.float32))
+        if term:
+            break
+    assert term and info["crashed"] and r < -50
+    env.close()
+
+
+@pytest.mark.parametrize("spec,active", [("none", ()), ("gyro", ("gyro",)), (["gps", "accel"], ("gps", "accel")),
+                                         ("gps-stair", ("gps",))])
+def test_attack_argument(spec, active):
+    env = gym.make("armor/GoalReach-v0", attack=spec, attack_start=(0.2, 0.3))
+    env.reset(seed=2)
+    for _ in range(15):
+        *_, info = env.step(np.zeros(3, np.float32))
+    assert info["attack_active"] == active
+    env.close()
+
+
+def test_scenario_file_and_bad_attack(tmp_path):
+    p = tmp_path / "a.toml"
+    p.write_text("[[attack]]\nfamily = 'mag'\nmagnitude = 30.0\nstart = 0.1\nduration = 5.0\n")
+    env = gym.make("armor/GoalReach-v0", attack=str(p))
+    env.reset(seed=0)
+    for _ in range(10):
+        *_, info = env.step(np.zeros(3, np.float32))
+    assert info["attack_active"] == ("mag",)
+    with pytest.raises(ScenarioError):
+        gym.make("armor/GoalReach-v0", attack="laser")
+
+
+def test_same_seed_same_episode():
+    outs = []
+    for _ in range(2):
+        env = gym.make("armor/GoalReach-v0")
+        obs, _ = env.reset(seed=123)
+        for _ in range(30):
+            obs, *_ = env.step(np.full(3, 0.3, np.float32))
+        outs.append(obs)
+        env.close()
+    assert np.array_equal(outs[0], outs[1])
+
+
+@pytest.mark.parametrize("vec", ["dummy", "subproc"])
+def test_runs_under_sb3_vectorised_envs(vec):
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    cls = DummyVecEnv if vec == "dummy" else SubprocVecEnv
+    # "module:id" makes each subprocess import `training`, which registers the env
+    venv = make_vec_env("training:armor/GoalReach-v0", n_envs=2, seed=0, vec_env_cls=cls,
+                        env_kwargs={"episode_s": 1.0})
+    obs = venv.reset()
+    assert obs.shape == (2, oc.OBS_DIM)
+    dones = 0
+    for _ in range(40):
+        obs, r, done, info = venv.step(np.zeros((2, 3), np.float32))
+        dones += int(done.sum())
+    assert dones >= 2  # 30-step episodes reset automatically
+    venv.close()
