@@ -1,0 +1,99 @@
+"""``armor-mav connect``: fly a MAVLink vehicle with a controller (the companion daemon)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tomllib
+from pathlib import Path
+
+EPILOG = """\
+exit status: 0 mission done / stopped by Ctrl-C or SIGTERM (vehicle handed back in HOLD, or LAND
+with --land-at-end), 1 internal error, 2 bad input or refused to start, 3 link lost (the
+autopilot's offboard-loss failsafe takes over), 4 yielded to a pilot who changed the mode.
+"""
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("connect", help="companion daemon: fly a MAVLink autopilot with a controller",
+                       epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("url", nargs="?", default="udpin:127.0.0.1:14540",
+                   help="pymavlink connection string: udpin:HOST:PORT (default udpin:127.0.0.1:14540, PX4's "
+                        "offboard link), udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0,921600")
+    p.add_argument("--controller", default="pid", help="controller name (armor, baseline-rl, rarl, hrp, pid)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--goal", help="goal N,E,D in local NED metres (D negative is up), default 0,0,-5")
+    g.add_argument("--mission", help="TOML or JSON file: waypoints = [[N,E,D], ...], optional acceptance_radius")
+    p.add_argument("--takeoff", type=float, metavar="ALT", help="arm and take off to ALT metres first")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default 30, the contract's)")
+    p.add_argument("--log-dir", default="logs", help="where flight logs (MCAP) go; '' disables logging")
+    p.add_argument("--exit-at-goal", action="store_true", help="stop (and hand back) once the last goal is reached")
+    p.add_argument("--land-at-end", action="store_true", help="hand back in LAND instead of HOLD")
+    p.add_argument("--acceptance-radius", type=float, default=None, help="metres from a waypoint that count as there")
+    p.add_argument("--fence-radius", type=float, default=100.0, help="geofence radius around the origin (m)")
+    p.add_argument("--fence-alt", type=float, default=60.0, help="geofence ceiling (m)")
+    p.add_argument("--discover-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    p.set_defaults(func=run)
+
+
+def parse_ned(text: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(abs(v) < 1e6 for v in vals):
+        raise ValueError(f"bad goal {text!r}: expected N,E,D in metres, e.g. 10,0,-5")
+    return vals  # type: ignore[return-value]
+
+
+def load_mission(path: str) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"no such mission file: {path}")
+    try:
+        data = json.loads(p.read_text()) if p.suffix == ".json" else tomllib.loads(p.read_text())
+    except (ValueError, tomllib.TOMLDecodeError) as e:
+        raise ValueError(f"mission file {path}: {e}") from e
+    wps = data.get("waypoints")
+    if not isinstance(wps, list) or not wps:
+        raise ValueError(f"mission file {path}: needs waypoints = [[N,E,D], ...]")
+    out = []
+    for w in wps:
+        if not (isinstance(w, list) and len(w) == 3 and all(isinstance(v, (int, float)) for v in w)):
+            raise ValueError(f"mission file {path}: waypoint {w!r} is not [N, E, D]")
+        out.append(tuple(float(v) for v in w))
+    return {"waypoints": out, "acceptance_radius": data.get("acceptance_radius")}
+
+
+def run(args: argparse.Namespace) -> int:
+    from armor_mav.daemon.controller import describe, load
+    from armor_mav.daemon.link import parse_url
+    from armor_mav.daemon.safety import SafetyConfig
+    from armor_mav.daemon.service import DaemonConfig, run_daemon
+    from armor_mav.observation import CONTROL_HZ
+
+    url = parse_url(args.url)
+    radius = args.acceptance_radius
+    if args.mission:
+        m = load_mission(args.mission)
+        waypoints = m["waypoints"]
+        radius = radius if radius is not None else m["acceptance_radius"]
+    else:
+        waypoints = [parse_ned(args.goal or "0,0,-5")]
+    rate = args.rate if args.rate is not None else CONTROL_HZ
+    if not 2.0 <= rate <= 200.0:
+        raise ValueError(f"--rate {rate} out of range (2..200 Hz; PX4 needs more than 2 Hz)")
+    if args.takeoff is not None and not 0.5 <= args.takeoff <= 100.0:
+        raise ValueError(f"--takeoff {args.takeoff} out of range (0.5..100 m)")
+    ctrl = load(args.controller)
+    cfg = DaemonConfig(url=url, controller=args.controller, waypoints=waypoints,
+                       acceptance_radius=float(radius) if radius is not None else 1.0,
+                       takeoff_alt=args.takeoff, rate_hz=rate, log_dir=Path(args.log_dir) if args.log_dir else None,
+                       exit_at_goal=args.exit_at_goal, land_at_end=args.land_at_end,
+                       discover_timeout_s=args.discover_timeout,
+                       safety=SafetyConfig(fence_radius=args.fence_radius, fence_max_alt=args.fence_alt),
+                       verbose=not args.quiet)
+    code, summary = run_daemon(cfg, ctrl, describe(ctrl, args.controller))
+    print(json.dumps(summary))
+    return code

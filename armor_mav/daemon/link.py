@@ -1,0 +1,245 @@
+"""The MAVLink link: connection-string checking, a non-blocking pymavlink connection, and
+PX4 / ArduPilot mode decoding.
+
+Received bytes are parsed by pymavlink with robust parsing, so garbage becomes BAD_DATA
+instead of an exception; on a UDP server link only peers that sent a valid MAVLink
+packet are answered, so a stray sender cannot pull our setpoints towards itself.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as apm
+from pymavlink.dialects.v20 import common as mavlink
+
+# Who we are: an onboard computer of the autopilot's system.
+COMP_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+AUTOPILOT_COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+DEFAULT_URL = "udpin:127.0.0.1:14540"
+
+PX4 = "px4"
+ARDUPILOT = "ardupilot"
+
+# PX4 custom_mode = main << 16 | sub << 24 (see notes/mavlink-px4.md §2.2).
+PX4_MODES = {
+    "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0), "READY": (4, 1), "TAKEOFF": (4, 2),
+    "HOLD": (4, 3), "MISSION": (4, 4), "RTL": (4, 5), "LAND": (4, 6), "ACRO": (5, 0),
+    "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
+}
+# ArduCopter custom_mode numbers.
+APM_MODES = {"STABILIZE": 0, "ACRO": 1, "ALTHOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
+             "LAND": 9, "POSHOLD": 16, "BRAKE": 17}
+# What our generic names mean on each autopilot.
+_GENERIC = {PX4: {"offboard": "OFFBOARD", "hold": "HOLD", "land": "LAND", "takeoff": "TAKEOFF"},
+            ARDUPILOT: {"offboard": "GUIDED", "hold": "BRAKE", "land": "LAND", "takeoff": "GUIDED"}}
+
+_HOSTPORT = re.compile(r"^(?P<host>[A-Za-z0-9.\-]+):(?P<port>\d{1,5})$")
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """A checked connection string, in pymavlink's spelling."""
+
+    device: str  # what mavutil.mavlink_connection() gets
+    kind: str  # udpin, udpout, tcp, tcpin, serial
+    baud: int = 115200
+
+    def __str__(self) -> str:
+        return self.device
+
+
+def parse_url(url: str) -> LinkUrl:
+    """Check a pymavlink (``udpin:H:P``) or MAVSDK-style (``udpin://H:P``) URL; ValueError if bad.
+
+    Accepted: ``udp:`` (= udpin), ``udpin:``, ``udpout:``, ``tcp:`` (client), ``tcpin:``,
+    ``serial:///dev/ttyX:BAUD`` or ``/dev/ttyX[,BAUD]`` / ``COMn``.
+    """
+    u = (url or "").strip()
+    if not u:
+        raise ValueError("empty connection URL")
+    m = re.match(r"^(?P<scheme>[a-z]+):(?://)?(?P<rest>.*)$", u)
+    if u.startswith("/") or re.match(r"^COM\d+", u):
+        scheme, rest = "serial", u
+    elif m:
+        scheme, rest = m["scheme"], m["rest"]
+    else:
+        raise ValueError(f"bad connection URL {url!r}: expected e.g. udpin:127.0.0.1:14540, udpout:HOST:PORT, "
+                         "tcp:HOST:PORT or /dev/ttyACM0,921600")
+    scheme = {"udp": "udpin", "tcpout": "tcp"}.get(scheme, scheme)
+    if scheme in ("udpin", "udpout", "tcp", "tcpin"):
+        hp = _HOSTPORT.match(rest)
+        if not hp:
+            raise ValueError(f"bad connection URL {url!r}: {scheme} needs HOST:PORT")
+        port = int(hp["port"])
+        if not 1 <= port <= 65535:
+            raise ValueError(f"bad connection URL {url!r}: port {port} out of range")
+        return LinkUrl(f"{scheme}:{hp['host']}:{port}", scheme)
+    if scheme == "serial":
+        dev, baud = rest, 57600
+        sep = re.match(r"^(?P<dev>.+?)[,:](?P<baud>\d+)$", rest)
+        if sep:
+            dev, baud = sep["dev"], int(sep["baud"])
+        if not (dev.startswith("/") or dev.startswith("COM")):
+            raise ValueError(f"bad connection URL {url!r}: serial needs a device path")
+        if dev.startswith("/") and not os.path.exists(dev):
+            raise ValueError(f"bad connection URL {url!r}: no serial device {dev}")
+        return LinkUrl(dev, "serial", baud)
+    raise ValueError(f"bad connection URL {url!r}: unknown scheme {scheme!r} (use udpin, udpout, tcp, tcpin, serial)")
+
+
+def autopilot_kind(heartbeat: Any) -> str | None:
+    """``px4`` / ``ardupilot`` for an autopilot heartbeat, None for anything else."""
+    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return PX4
+    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ARDUPILOT
+    return None
+
+
+def mode_name(kind: str, custom_mode: int) -> str:
+    """Flight-mode name from a heartbeat's custom_mode."""
+    if kind == PX4:
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        for name, (mm, ss) in PX4_MODES.items():
+            if mm == main and (ss == sub or (mm != 4 and ss == 0)):
+                return name
+        return f"PX4({main},{sub})"
+    for name, num in APM_MODES.items():
+        if num == custom_mode:
+            return name
+    return f"APM({custom_mode})"
+
+
+def generic_mode(kind: str, what: str) -> str:
+    """The autopilot's name for offboard / hold / land / takeoff."""
+    return _GENERIC[kind][what]
+
+
+def set_mode_params(kind: str, name: str) -> tuple[float, float, float]:
+    """MAV_CMD_DO_SET_MODE param1..3 for a mode name."""
+    if kind == PX4:
+        main, sub = PX4_MODES[name]
+        return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)
+    return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(APM_MODES[name]), 0.0
+
+
+class Link:
+    """A pymavlink connection used without blocking: :meth:`read` returns what is waiting."""
+
+    def __init__(self, url: LinkUrl, sysid: int = 1) -> None:
+        self.url = url
+        try:
+            self.conn = mavutil.mavlink_connection(url.device, baud=url.baud, source_system=sysid,
+                                                   source_component=COMP_ID, robust_parsing=True,
+                                                   autoreconnect=False)
+        except (OSError, ValueError, socket.gaierror) as e:
+            raise ValueError(f"cannot open {url.device}: {e}") from e
+        # always MAVLink 2 with the ArduPilot dialect (a superset of common), without touching
+        # pymavlink's process-wide dialect switch
+        self.mav = apm.MAVLink(self.conn, srcSystem=sysid, srcComponent=COMP_ID)
+        self.mav.robust_parsing = True
+        self.conn.mav = self.mav
+        self.conn.WIRE_PROTOCOL_VERSION = "2.0"
+        self.conn.first_byte = False
+        self._udp_server = isinstance(self.conn, mavutil.mavudp) and self.conn.udp_server
+        if self._udp_server:
+            self.conn.clients.clear()
+        self._set_nonblocking()
+        self.bytes_in = 0
+        self.bad_packets = 0
+
+    def _set_nonblocking(self) -> None:
+        port = getattr(self.conn, "port", None)
+        if isinstance(port, socket.socket):
+            port.setblocking(False)
+
+    def fileno(self) -> int | None:
+        try:
+            return self.conn.fd if self.conn.fd is not None else self.conn.port.fileno()
+        except (AttributeError, OSError):
+            return None
+
+    def set_sysid(self, sysid: int) -> None:
+        """Adopt the autopilot's system id for everything we send from now on."""
+        self.mav.srcSystem = sysid
+
+    def read(self, max_packets: int = 256) -> list[Any]:
+        """Parse everything waiting on the link; returns messages and BAD_DATA objects.
+
+        Each message carries the sender address as ``_armor_addr`` (UDP server links) and the
+        ``time.perf_counter()`` at which its bytes were read as ``_armor_rx``.
+        """
+        out: list[Any] = []
+        for _ in range(max_packets):
+            data, addr = self._recv()
+            if not data:
+                break
+            rx = time.perf_counter()
+            self.bytes_in += len(data)
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception as e:  # pymavlink can still raise on odd input; never let it escape
+                self.bad_packets += 1
+                out.append(_BadData(bytes(data), f"parser error: {e}"))
+                continue
+            for m in msgs:
+                if m.get_type() == "BAD_DATA":
+                    self.bad_packets += 1
+                m._armor_addr, m._armor_rx = addr, rx
+                out.append(m)
+        return out
+
+    def add_peer(self, msg: Any) -> None:
+        """Answer the sender of ``msg`` from now on (UDP server links only; call for the autopilot)."""
+        addr = getattr(msg, "_armor_addr", None)
+        if self._udp_server and addr is not None and addr not in self.conn.clients:
+            self.conn.clients.add(addr)
+            self.conn.clients_last_alive[addr] = 0.0
+
+    def _recv(self) -> tuple[bytes, Any]:
+        if self._udp_server:
+            try:
+                return self.conn.port.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return b"", None
+            except OSError:
+                return b"", None
+        try:
+            data = self.conn.recv(4096)
+        except (BlockingIOError, InterruptedError):
+            return b"", None
+        except OSError:
+            return b"", None
+        if isinstance(data, str):
+            data = data.encode("latin-1")
+        return bytes(data or b""), None
+
+    def has_peer(self) -> bool:
+        return not self._udp_server or bool(self.conn.clients)
+
+    def send(self, msg: Any) -> None:
+        """Encode and send one message (silently dropped when no peer is known yet)."""
+        self.mav.send(msg)
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except OSError:
+            pass
+
+
+class _BadData:
+    """Stand-in for pymavlink's BAD_DATA when the parser itself raised."""
+
+    def __init__(self, data: bytes, reason: str) -> None:
+        self.data, self.reason = data, reason
+
+    def get_type(self) -> str:
+        return "BAD_DATA"
