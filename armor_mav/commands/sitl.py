@@ -1,0 +1,78 @@
+"""``armor-mav sitl``: the PyBullet simulator behind a MAVLink front that clients fly like PX4 SITL."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser("sitl", help="run the simulator as a PX4-like SITL on MAVLink/UDP (127.0.0.1)",
+                       description="Links: API/companion binds 14580 and sends to 127.0.0.1:14540; ground station "
+                                   "binds 18570 and sends to 127.0.0.1:14550. See simulator/sitl/README.md.")
+    s.add_argument("--airframe", default="x500", help="airframe name or TOML path (default x500)")
+    timing = s.add_mutually_exclusive_group()
+    timing.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    timing.add_argument("--lockstep", action="store_true",
+                        help="advance simulated time only as setpoints arrive (one --lockstep-period each)")
+    s.add_argument("--lockstep-period", type=float, default=1.0 / 30.0,
+                   help="simulated seconds granted per setpoint in --lockstep (default 1/30)")
+    s.add_argument("--lockstep-timeout", type=float, default=0.5,
+                   help="wall seconds without setpoints before --lockstep free-runs at real time; 0 = wait forever")
+    s.add_argument("--scenario", help="attack scenario TOML (the simulator's format)")
+    s.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (default 47.397742,8.545594,488.0)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--injection", choices=("estimator", "observation"), default="estimator",
+                   help="where attacks act (DESIGN.md); default estimator")
+    s.add_argument("--api-link", default="14580:14540", metavar="BIND:REMOTE",
+                   help="companion/offboard link ports (default 14580:14540)")
+    s.add_argument("--gcs-link", default="18570:14550", metavar="BIND:REMOTE",
+                   help="ground-station link ports (default 18570:14550); 'off' disables it")
+    s.add_argument("--link", action="append", default=[], metavar="BIND:REMOTE[:onboard|normal]",
+                   help="an extra link (repeatable); onboard streams by default, normal adds ground truth")
+    s.add_argument("--truth-on-companion", action="store_true",
+                   help="also publish ground truth (HIL_STATE_QUATERNION, ATK_STATE) on the API link")
+    s.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    s.add_argument("--quiet", action="store_true", help="do not print events")
+    s.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+
+    from armor_mav.cli import UserError
+    from simulator.sitl import DEFAULT_HOME, SitlConfig, SitlServer, parse_link
+    from simulator.sitl.geo import parse_home
+    from simulator.sitl.link import LinkSpec
+    from simulator.sitl.server import stdout_log
+
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration must be positive, got {args.duration}")
+    api = parse_link(args.api_link, "api")
+    links = [LinkSpec(api.bind_port, api.remote_port, "onboard", args.truth_on_companion, "api")]
+    if args.gcs_link != "off":
+        g = parse_link(args.gcs_link, "gcs", "normal")
+        links.append(LinkSpec(g.bind_port, g.remote_port, "normal", True, "gcs"))
+    for i, text in enumerate(args.link):
+        links.append(parse_link(text, f"extra{i + 1}"))
+    cfg = SitlConfig(airframe=args.airframe, speed=args.speed, lockstep=args.lockstep,
+                     lockstep_period=args.lockstep_period, lockstep_timeout=args.lockstep_timeout,
+                     scenario=args.scenario, home=parse_home(args.home) if args.home else DEFAULT_HOME,
+                     seed=args.seed, injection=args.injection, links=tuple(links), duration=args.duration,
+                     log=None if args.quiet else stdout_log)
+    server = SitlServer(cfg)
+
+    def stop(signum, frame) -> None:
+        server.request_stop()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    timing = "lockstep" if args.lockstep else f"speed x{args.speed:g}"
+    ports = ", ".join(f"{lk.name} {lk.bind_port}->{lk.remote_port}{' +truth' if lk.truth else ''}" for lk in links)
+    print(f"armor-mav sitl ready: {args.airframe}, {timing}, seed {args.seed}, home {cfg.home.lat:.6f},"
+          f"{cfg.home.lon:.6f},{cfg.home.alt:.1f}; links {ports}", flush=True)
+    try:
+        server.run()
+    finally:
+        print(f"armor-mav sitl stopped: {server.summary()}", flush=True)
+        server.close()
+    return 0
