@@ -1,0 +1,234 @@
+"""Replay a flight log: summary, plot, and an open-loop re-run of a controller.
+
+Times are the autopilot's clock (``time_boot_ms`` of LOCAL_POSITION_NED, in s), so a flight
+flown against a faster-than-real-time SITL reads in simulated seconds. Wall-clock log times
+of other messages are mapped onto that clock through the logged LOCAL_POSITION_NED messages.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from armor_mav.flightlog import FlightData, read_flight
+
+DETECT_SLACK_S = 2.0  # an alert this long after an attack's announced end still counts as detecting it
+
+
+def _arr(values: Any) -> np.ndarray:
+    """JSON list (null = NaN) -> float array."""
+    return np.array([np.nan if v is None else v for v in values], dtype=float)
+
+
+@dataclass
+class Flight:
+    """The parts of a log that replay uses, as arrays."""
+
+    data: FlightData
+    t: np.ndarray  # tick times (s, autopilot clock)
+    pos: np.ndarray  # (n, 3) estimated position NED
+    goal: np.ndarray  # (n, 3)
+    obs: np.ndarray  # (n, 12)
+    action: np.ndarray  # (n, 3)
+    reset: np.ndarray  # (n,) bool, controller reset before this tick
+    ticks: list[dict]
+    truth_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    truth_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    clock: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros(0), np.zeros(0)))
+
+    @property
+    def controller(self) -> str | None:
+        return self.data.metadata.get("flight", {}).get("controller")
+
+    def to_boot(self, log_time_ns: float) -> float:
+        """Map a wall-clock log time onto the autopilot clock."""
+        wall, boot = self.clock
+        if len(wall) < 2:
+            return float("nan")
+        return float(np.interp(log_time_ns, wall, boot))
+
+
+def load(path: str | Path) -> Flight:
+    fd = read_flight(path)
+    ticks = [m.data for m in fd.on("/armor/tick")]
+    n = len(ticks)
+
+    def col(key: str, width: int) -> np.ndarray:
+        return np.array([_arr(r.get(key) or [None] * width) for r in ticks]).reshape(n, width)
+
+    lps = fd.on("/mavlink/rx/LOCAL_POSITION_NED")
+    clock = (np.array([m.log_time for m in lps], dtype=float),
+             np.array([m.data["time_boot_ms"] / 1000.0 for m in lps], dtype=float))
+    fl = Flight(fd, np.array([r["t_boot"] for r in ticks], dtype=float), col("pos", 3), col("goal", 3),
+                col("obs", 12), col("action", 3), np.array([bool(r.get("reset")) for r in ticks]), ticks,
+                clock=clock)
+    truth = fd.on("/sim/ground_truth")
+    if truth:
+        fl.truth_t = np.array([fl.to_boot(m.log_time) for m in truth])
+        fl.truth_pos = np.array([_arr(m.data["pos"]) for m in truth])
+    return fl
+
+
+def attack_windows(fl: Flight) -> list[dict]:
+    """Attack windows the SITL announced (STATUSTEXT ``ATTACK START ...`` / ``ATTACK END ...``)."""
+    out: list[dict] = []
+    open_: dict[str, dict] = {}
+    for m in fl.data.on("/mavlink/rx/STATUSTEXT"):
+        text = str(m.data.get("text", "")).strip("\0 ")
+        words = text.split()
+        if len(words) < 3 or words[0] != "ATTACK":
+            continue
+        sensor, t = words[2], fl.to_boot(m.log_time)
+        if words[1] == "START":
+            w = {"sensor": sensor, "start": t, "end": None, "text": text}
+            open_[sensor] = w
+            out.append(w)
+        elif words[1] == "END" and sensor in open_:
+            open_.pop(sensor)["end"] = t
+    return out
+
+
+def alerts(fl: Flight) -> list[dict]:
+    return [dict(m.data, t_boot=m.data.get("t_boot", fl.to_boot(m.log_time))) for m in fl.data.on("/armor/alert")]
+
+
+def summarize(fl: Flight) -> dict[str, Any]:
+    """Duration, path length, attacks announced vs detected, final errors."""
+    s: dict[str, Any] = {"file": str(fl.data.path), "complete": fl.data.complete, "controller": fl.controller,
+                         "ticks": len(fl.t)}
+    if fl.data.error:
+        s["read_stopped"] = fl.data.error
+    if len(fl.t):
+        s["duration_s"] = float(fl.t[-1] - fl.t[0])
+        good = np.all(np.isfinite(fl.pos), axis=1)
+        p = fl.pos[good]
+        s["path_length_m"] = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else 0.0
+        s["goal"] = fl.goal[-1].tolist()
+        s["final_error_est_m"] = float(np.linalg.norm(fl.pos[-1] - fl.goal[-1]))
+        s["safety_holds"] = int(sum(1 for r in fl.ticks if not r.get("ok", True)))
+        lat = np.array([r.get("latency_us", np.nan) for r in fl.ticks], dtype=float)
+        s["tick_latency_p50_us"] = float(np.nanpercentile(lat, 50))
+        s["tick_latency_p99_us"] = float(np.nanpercentile(lat, 99))
+    if len(fl.truth_pos):
+        tp = fl.truth_pos[np.all(np.isfinite(fl.truth_pos), axis=1)]
+        if len(tp):
+            s["true_path_length_m"] = float(np.sum(np.linalg.norm(np.diff(tp, axis=0), axis=1)))
+            if len(fl.t):
+                s["final_error_true_m"] = float(np.linalg.norm(tp[-1] - fl.goal[-1]))
+    al = alerts(fl)
+    s["alerts"] = [a.get("text") for a in al]
+    windows = attack_windows(fl)
+    for w in windows:
+        end = w["end"] if w["end"] is not None else np.inf
+        hits = [a for a in al if a.get("event") == "suspected" and a.get("kind") == w["sensor"]
+                and w["start"] <= a["t_boot"] <= end + DETECT_SLACK_S]
+        w["detected"] = bool(hits)
+        w["detection_delay_s"] = float(hits[0]["t_boot"] - w["start"]) if hits else None
+    s["attacks"] = windows
+    s["attacks_announced"] = len(windows)
+    s["attacks_detected"] = sum(1 for w in windows if w["detected"])
+    res = fl.data.metadata.get("result")
+    if res:
+        s["daemon_exit"] = {"code": res.get("exit_code"), "reason": res.get("reason")}
+    return s
+
+
+def rerun(fl: Flight, controller: Any) -> dict[str, Any]:
+    """Feed the logged observations to ``controller`` open loop; compare with the logged actions."""
+    if not len(fl.t):
+        return {"ticks": 0, "exact": False, "max_abs_diff": None}
+    actions = np.zeros_like(fl.action)
+    controller.reset()
+    for i in range(len(fl.t)):
+        if fl.reset[i] and i > 0:
+            controller.reset()
+        a, _ = controller.act(fl.obs[i].astype(np.float32))
+        actions[i] = np.asarray(a, dtype=np.float64).reshape(3)
+    both = np.isfinite(actions) & np.isfinite(fl.action)
+    diff = np.abs(actions - fl.action)[both]
+    same_nan = np.array_equal(np.isnan(actions), np.isnan(fl.action))
+    return {"ticks": int(len(fl.t)), "exact": bool(same_nan and np.array_equal(actions[both], fl.action[both])),
+            "max_abs_diff": float(diff.max()) if diff.size else 0.0,
+            "mismatched_ticks": int(np.sum(np.any(np.abs(actions - fl.action) > 0, axis=1) & np.all(both, axis=1))),
+            "actions": actions}
+
+
+def plot(fl: Flight, png: str | Path) -> Path:
+    """Top view (estimated vs true), altitude, attack probabilities and sigma over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(2, 2, figsize=(12, 8))
+    top, alt, probs, sig = ax[0, 0], ax[0, 1], ax[1, 0], ax[1, 1]
+    top.plot(fl.pos[:, 1], fl.pos[:, 0], label="estimated")
+    if len(fl.truth_pos):
+        top.plot(fl.truth_pos[:, 1], fl.truth_pos[:, 0], label="true", alpha=0.8)
+        alt.plot(fl.truth_t, -fl.truth_pos[:, 2], label="true", alpha=0.8)
+    if len(fl.goal):
+        g = fl.goal[-1]
+        top.plot([g[1]], [g[0]], "r*", markersize=14, label="goal")
+    top.set(xlabel="east (m)", ylabel="north (m)", title="top view")
+    top.axis("equal")
+    top.legend()
+    alt.plot(fl.t, -fl.pos[:, 2], label="estimated")
+    alt.set(xlabel="t (s)", ylabel="altitude (m)", title="altitude")
+    alt.legend()
+    windows = attack_windows(fl)
+    for a in (alt, probs, sig):
+        for w in windows:
+            a.axvspan(w["start"], w["end"] if w["end"] is not None else (fl.t[-1] if len(fl.t) else w["start"]),
+                      color="red", alpha=0.12)
+    from armor_mav.observation import ATTACK_CLASSES
+
+    p = [r.get("attack_probs") for r in fl.ticks]
+    if any(v is not None for v in p):
+        arr = np.array([_arr(v) if v is not None else np.full(len(ATTACK_CLASSES), np.nan) for v in p])
+        for j, name in enumerate(ATTACK_CLASSES[1:], start=1):
+            probs.plot(fl.t, arr[:, j], label=name)
+        probs.legend(fontsize=8)
+    else:
+        probs.text(0.5, 0.5, "no attack head (controller without encoder)", ha="center", transform=probs.transAxes)
+    for a in alerts(fl):
+        if a.get("event") == "suspected":
+            probs.axvline(a["t_boot"], color="k", ls="--", lw=0.8)
+    probs.set(xlabel="t (s)", ylabel="p", ylim=(-0.05, 1.05), title="attack probabilities (shaded: announced)")
+    s = [r.get("sigma") for r in fl.ticks]
+    if any(v is not None for v in s):
+        sig.plot(fl.t, [float(np.nanmean(_arr(v))) if v is not None else np.nan for v in s])
+    else:
+        sig.text(0.5, 0.5, "no latent sigma", ha="center", transform=sig.transAxes)
+    sig.set(xlabel="t (s)", ylabel="mean sigma", title="latent sigma")
+    fig.suptitle(f"{fl.data.path.name} ({fl.controller})")
+    fig.tight_layout()
+    out = Path(png)
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    lines = [f"flight log   {s['file']}{'' if s['complete'] else ' (cut short; read up to the last whole chunk)'}",
+             f"controller   {s.get('controller')}   ticks {s['ticks']}"]
+    if "duration_s" in s:
+        lines.append(f"duration     {s['duration_s']:.1f} s   path {s['path_length_m']:.1f} m (estimated)"
+                     + (f", {s['true_path_length_m']:.1f} m (true)" if "true_path_length_m" in s else ""))
+        g = s["goal"]
+        lines.append(f"goal         N {g[0]:.1f} E {g[1]:.1f} D {g[2]:.1f}; final error {s['final_error_est_m']:.2f} m "
+                     "(estimate)" + (f", {s['final_error_true_m']:.2f} m (truth)" if "final_error_true_m" in s else ""))
+        lines.append(f"safety holds {s['safety_holds']} ticks; tick latency p50 {s['tick_latency_p50_us']:.0f} us, "
+                     f"p99 {s['tick_latency_p99_us']:.0f} us")
+    lines.append(f"attacks      {s['attacks_announced']} announced, {s['attacks_detected']} detected")
+    for w in s["attacks"]:
+        end = f"{w['end']:.1f}" if w["end"] is not None else "open"
+        det = f"detected after {w['detection_delay_s']:.1f} s" if w["detected"] else "not detected"
+        lines.append(f"  {w['sensor']:6s} {w['start']:.1f}-{end} s: {det}   ({w['text']})")
+    for a in s["alerts"]:
+        lines.append(f"  alert: {a}")
+    if "daemon_exit" in s:
+        lines.append(f"daemon exit  {s['daemon_exit']['code']} ({s['daemon_exit']['reason']})")
+    return "\n".join(lines)
