@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simulator.sensors import SensorReadings
+from simulator.sensors import RawReadings, SensorReadings
 
 SENSORS = ("gps", "gyro", "accel", "mag", "flow")
 
@@ -202,6 +202,30 @@ class AttackState:
         return bool(self.active)
 
 
+class RawAttack:
+    """:class:`AttackState` as plain float tuples (the simulator loop's form)."""
+
+    __slots__ = ("gps_pos", "gps_vel", "gyro_att", "gyro_rate", "accel", "mag", "flow", "active", "elapsed",
+                 "remaining")
+
+    def __init__(self) -> None:
+        z = (0.0, 0.0, 0.0)
+        self.gps_pos = self.gps_vel = self.gyro_att = self.gyro_rate = self.accel = z
+        self.mag = 0.0
+        self.flow = (0.0, 0.0)
+        self.active: tuple[str, ...] = ()
+        self.elapsed = self.remaining = 0.0
+
+    def to_state(self) -> AttackState:
+        return AttackState(np.array(self.gps_pos), np.array(self.gps_vel), np.array(self.gyro_att),
+                           np.array(self.gyro_rate), np.array(self.accel), self.mag, np.array(self.flow),
+                           self.active, self.elapsed, self.remaining)
+
+
+def _add_at(v: tuple[float, float, float], i: int, x: float) -> tuple[float, float, float]:
+    return (v[0] + x, v[1], v[2]) if i == 0 else ((v[0], v[1] + x, v[2]) if i == 1 else (v[0], v[1], v[2] + x))
+
+
 def bias_value(spec: AttackSpec, tau: float) -> float:
     """The scalar bias of ``spec`` at ``tau`` seconds into the attack (sensor units)."""
     m = spec.magnitude
@@ -246,35 +270,44 @@ class AttackSchedule:
         return [s for s in self.specs if s.start <= t < s.end]
 
     def evaluate(self, t: float) -> AttackState:
-        st = AttackState()
-        active = self.active_at(t)
+        raw = self.evaluate_fast(t)
+        return AttackState() if raw is None else raw.to_state()
+
+    def evaluate_fast(self, t: float) -> RawAttack | None:
+        """:meth:`evaluate` as plain floats; None while no attack is active."""
+        active = [s for s in self.specs if s.start <= t < s.start + s.duration]
         if not active:
-            return st
+            return None
+        st = RawAttack()
         st.active = tuple(sorted({s.sensor for s in active}, key=SENSORS.index))
         st.elapsed = t - min(s.start for s in active)
         st.remaining = max(s.end for s in active) - t
         for s in active:
             tau = t - s.start
-            if s.sensor == "gps":
-                d = np.asarray(s.direction, dtype=float)
-                u = d / np.linalg.norm(d)
+            sensor = s.sensor
+            if sensor == "gps":
+                dx, dy, dz = s.direction
+                n = math.sqrt(dx * dx + dy * dy + dz * dz)
+                ux, uy, uz = dx / n, dy / n, dz / n
                 b = bias_value(s, tau)
-                st.gps_pos = st.gps_pos + b * u
+                gx, gy, gz = st.gps_pos
+                st.gps_pos = (gx + b * ux, gy + b * uy, gz + b * uz)
                 if s.pattern in ("drift", "ramp") and b < s.magnitude:
-                    st.gps_vel = st.gps_vel + s.rate * u
-            elif s.sensor == "gyro":
+                    vx, vy, vz = st.gps_vel
+                    st.gps_vel = (vx + s.rate * ux, vy + s.rate * uy, vz + s.rate * uz)
+            elif sensor == "gyro":
                 i = GYRO_AXES.index(s.axis)
                 w = 2 * math.pi * s.frequency
                 a = math.radians(s.magnitude)
-                st.gyro_att[i] += a * math.sin(w * tau)
-                st.gyro_rate[i] += a * w * math.cos(w * tau)
-            elif s.sensor == "accel":
-                st.accel[ACCEL_AXES.index(s.axis)] += bias_value(s, tau)
-            elif s.sensor == "mag":
+                st.gyro_att = _add_at(st.gyro_att, i, a * math.sin(w * tau))
+                st.gyro_rate = _add_at(st.gyro_rate, i, a * w * math.cos(w * tau))
+            elif sensor == "accel":
+                st.accel = _add_at(st.accel, ACCEL_AXES.index(s.axis), bias_value(s, tau))
+            elif sensor == "mag":
                 st.mag += math.radians(self._random(s, tau))
-            elif s.sensor == "flow":
-                k = int(tau // s.hold)
-                st.flow = st.flow + np.array(self._random_pair(s, k))
+            elif sensor == "flow":
+                fx, fy = self._random_pair(s, int(tau // s.hold))
+                st.flow = (st.flow[0] + fx, st.flow[1] + fy)
         return st
 
     def _random(self, s: AttackSpec, tau: float) -> float:
@@ -305,6 +338,30 @@ def apply_attack(clean: SensorReadings, st: AttackState) -> SensorReadings:
         r.mag_heading = clean.mag_heading + st.mag
     if "flow" in st.active:
         r.flow_vel = clean.flow_vel + st.flow
+    return r
+
+
+def apply_attack_fast(clean: RawReadings, st: RawAttack | None) -> RawReadings:
+    """:func:`apply_attack` on plain-float readings; ``clean`` itself when nothing is active."""
+    if st is None or not st.active:
+        return clean
+    r = clean.copy()
+    active = st.active
+    if "gps" in active:
+        (a, b, c), (x, y, z) = clean.gps_pos, st.gps_pos
+        r.gps_pos = (a + x, b + y, c + z)
+        (a, b, c), (x, y, z) = clean.gps_vel, st.gps_vel
+        r.gps_vel = (a + x, b + y, c + z)
+    if "gyro" in active:
+        r.attitude_offset = st.gyro_att
+        r.rate_offset = st.gyro_rate
+    if "accel" in active:
+        (a, b, c), (x, y, z) = clean.accel, st.accel
+        r.accel = (a + x, b + y, c + z)
+    if "mag" in active:
+        r.mag_heading = clean.mag_heading + st.mag
+    if "flow" in active:
+        r.flow_vel = (clean.flow_vel[0] + st.flow[0], clean.flow_vel[1] + st.flow[1])
     return r
 
 

@@ -4,6 +4,9 @@ Position -> velocity -> acceleration/thrust vector -> attitude -> body rates -> 
 -> motor mixer, as PX4's multicopter controllers are cascaded. The outer loops run at
 ``outer_hz``, attitude and rate loops at the physics rate. Every loop uses the
 :class:`~simulator.estimator.EstimatedState` it is given - never the truth.
+
+The loops run on plain floats (``update_fast``, fed by the estimator's float outputs);
+:meth:`Autopilot.update` is the same on an ``EstimatedState``.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import numpy as np
 
 from simulator.airframe import GRAVITY, Airframe
 from simulator.estimator import EstimatedState
-from simulator.rotations import cross, matrix_from_euler, wrap_angle
+from simulator.rotations import Mat9, as_matrix, mat9, mat9_from_euler, wrap_angle
 
 
 class Mode(StrEnum):
@@ -60,6 +63,53 @@ class AutopilotParams:
     idle_throttle: float = 0.05
 
 
+_MAX_FLOAT = 1.7976931348623157e308
+_NAN3 = (math.nan, math.nan, math.nan)
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+def _finite_or_zero(v) -> tuple[float, float, float]:
+    """``np.nan_to_num`` of a 3-vector as floats: NaN -> 0, +-inf -> +-largest float."""
+    out = []
+    for x in (v.tolist() if isinstance(v, np.ndarray) else v):
+        x = float(x)
+        if x != x:
+            x = 0.0
+        elif x == math.inf:
+            x = _MAX_FLOAT
+        elif x == -math.inf:
+            x = -_MAX_FLOAT
+        out.append(x)
+    return out[0], out[1], out[2]
+
+
+def _floats3(v) -> tuple[float, float, float]:
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else (float(c) for c in v)
+    return x, y, z
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """np.clip for one float (NaN passes through)."""
+    return lo if x < lo else (hi if x > hi else x)
+
+
+class _EstimateFloats:
+    """An :class:`EstimatedState` in the float form ``update_fast`` reads."""
+
+    __slots__ = ("out_pos", "out_vel", "out_rot", "out_euler", "out_rates", "_est")
+
+    def __init__(self, est: EstimatedState) -> None:
+        self.out_pos = _floats3(est.pos)
+        self.out_vel = _floats3(est.vel)
+        self.out_rot = mat9(est.rot)
+        self.out_euler = tuple(float(a) for a in est.euler)
+        self.out_rates = _floats3(est.rates)
+        self._est = est
+
+    def publish(self) -> EstimatedState:
+        return self._est
+
+
 class Autopilot:
     def __init__(self, airframe: Airframe, physics_hz: float, outer_hz: float = 60.0,
                  params: AutopilotParams | None = None) -> None:
@@ -70,6 +120,7 @@ class Autopilot:
         self.params = params or AutopilotParams()
         self._mix_inv = None
         self.events: deque[str] = deque(maxlen=64)
+        self._consts_for: tuple = (None, None)
         self._build_mixer()
         self.reset()
 
@@ -87,22 +138,58 @@ class Autopilot:
         self.last_setpoint_time = -1e9
         self.home = self.hold_pos.copy()
         self._tick = 0
-        self._vel_int = np.zeros(3)
-        self._rate_int = np.zeros(3)
-        self._prev_rate_err = np.zeros(3)
-        self._prev_vel = np.zeros(3)
-        self._att_sp = (np.eye(3), yaw)
+        self._vel_int = _ZERO3
+        self._rate_int = _ZERO3
+        self._prev_rate_err = _ZERO3
+        self._prev_vel = _ZERO3
+        self._att_sp9: tuple[Mat9, float] = ((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), yaw)
         self._thrust = 0.0
-        self._rates_sp_direct: np.ndarray | None = None
+        self._rates_sp_direct: tuple[float, float, float] | None = None
         self._tko_z = 0.0
         self._land_timer = 0.0
         self._landed_since: float | None = None
-        self.rotor_cmd = np.zeros(4)
+        self._cmd = (0.0, 0.0, 0.0, 0.0)
+        self._cmd_array: np.ndarray | None = None
 
     def _build_mixer(self) -> None:
         af = self.af
         mix = np.vstack([np.ones(4), -af.motor_xy[:, 1], af.motor_xy[:, 0], -af.motor_dir * af.km / af.kf])
         self._mix_inv = np.linalg.inv(mix)
+
+    def _consts(self) -> tuple:
+        """Gains and airframe numbers as floats (rebuilt if ``g`` or ``af`` is replaced)."""
+        if self._consts_for[0] is not self.g or self._consts_for[1] is not self.af:
+            g, af = self.g, self.af
+            self._c = (
+                tuple(float(x) for x in g.att_p), tuple(float(x) for x in g.max_rate),
+                tuple(float(x) for x in g.rate_p), tuple(float(x) for x in g.rate_i),
+                tuple(float(x) for x in g.rate_d), tuple(float(x) for x in af.inertia),
+                tuple(tuple(float(x) for x in row) for row in self._mix_inv),
+                0.02 * af.max_motor_thrust, af.max_motor_thrust, float(af.kf),
+            )
+            self._consts_for = (g, af)
+        return self._c
+
+    @property
+    def rotor_cmd(self) -> np.ndarray:
+        """Commanded rotor speeds of the last update (rad/s)."""
+        if self._cmd_array is None:
+            self._cmd_array = np.array(self._cmd)
+        return self._cmd_array
+
+    @rotor_cmd.setter
+    def rotor_cmd(self, w) -> None:
+        self._cmd = tuple(float(x) for x in np.broadcast_to(np.asarray(w, dtype=float), (4,)))
+        self._cmd_array = None
+
+    @property
+    def _att_sp(self) -> tuple[np.ndarray, float]:
+        """Attitude setpoint (body->NED matrix) and its yaw."""
+        return as_matrix(self._att_sp9[0]), self._att_sp9[1]
+
+    @_att_sp.setter
+    def _att_sp(self, value: tuple[np.ndarray, float]) -> None:
+        self._att_sp9 = (mat9(value[0]), float(value[1]))
 
     # ---------------------------------------------------------------- commands
     def arm(self, est: EstimatedState) -> tuple[bool, str]:
@@ -116,7 +203,7 @@ class Autopilot:
         self.hold_pos = est.pos.copy()
         self.hold_yaw = est.euler[2]
         self.home = est.pos.copy()
-        self._vel_int[:] = 0
+        self._vel_int = _ZERO3
         self.events.append("Armed")
         return True, "armed"
 
@@ -136,7 +223,7 @@ class Autopilot:
         if mode == Mode.TAKEOFF:
             if not self.armed:
                 return False, "Takeoff denied: disarmed"
-            self._tko_z = est.pos[2]
+            self._tko_z = float(est.pos[2])
             self.hold_pos = est.pos.copy()
             self.hold_pos[2] = self.home[2] - self.params.takeoff_alt
             self.hold_yaw = est.euler[2]
@@ -163,120 +250,147 @@ class Autopilot:
     # -------------------------------------------------------------- the loops
     def update(self, est: EstimatedState) -> np.ndarray:
         """One physics step: returns commanded rotor speeds (rad/s)."""
+        self.update_fast(_EstimateFloats(est))
+        return self.rotor_cmd
+
+    def update_fast(self, e) -> tuple[float, float, float, float]:
+        """:meth:`update` on an estimate in float form: an object with ``out_pos``, ``out_vel``,
+        ``out_rot`` (row-major 9-tuple), ``out_euler``, ``out_rates`` and ``publish()`` giving
+        the :class:`EstimatedState` (needed only when the mode changes)."""
         self.time += self.dt
+        self._cmd_array = None
         p = self.params
-        if self.mode == Mode.OFFBOARD and self.time - self.last_setpoint_time > p.offboard_loss_timeout:
+        mode = self.mode
+        if mode == Mode.OFFBOARD and self.time - self.last_setpoint_time > p.offboard_loss_timeout:
             self.events.append("Failsafe: offboard signal lost, switching to Hold")
-            self.set_mode(Mode.HOLD, est)
+            self.set_mode(Mode.HOLD, e.publish())
+            mode = self.mode
         if not self.armed:
-            self.rotor_cmd[:] = 0.0
-            self._vel_int[:] = 0
-            self._rate_int[:] = 0
-            return self.rotor_cmd
-        if self.landed and self.mode not in (Mode.TAKEOFF, Mode.OFFBOARD):
-            if self.mode == Mode.LAND:
-                self._land_detect(est, self.dt)
+            self._cmd = (0.0, 0.0, 0.0, 0.0)
+            self._vel_int = _ZERO3
+            self._rate_int = _ZERO3
+            return self._cmd
+        if self.landed and mode != Mode.TAKEOFF and mode != Mode.OFFBOARD:
+            if mode == Mode.LAND:
+                self._land_detect(e.out_vel[2], self.dt)
             self._idle()
-            return self.rotor_cmd
+            return self._cmd
         if self._tick % self.outer_every == 0:
-            self._outer(est, self.dt * self.outer_every)
+            self._outer(e, self.dt * self.outer_every)
         self._tick += 1
-        return self._inner(est)
+        return self._inner(e)
 
     def _idle(self) -> None:
         w = math.sqrt(self.params.idle_throttle * self.af.max_motor_thrust / self.af.kf)
-        self.rotor_cmd[:] = w
-        self._vel_int[:] = 0
-        self._rate_int[:] = 0
+        self._cmd = (w, w, w, w)
+        self._vel_int = _ZERO3
+        self._rate_int = _ZERO3
 
-    def _outer(self, est: EstimatedState, dt: float) -> None:
+    def _outer(self, e, dt: float) -> None:
         p, g = self.params, self.g
-        pos_sp, vel_ff, acc_ff, yaw_sp = self.hold_pos, np.zeros(3), np.zeros(3), self.hold_yaw
+        ex, ey, ez = e.out_pos
+        pos_sp = _floats3(self.hold_pos)
+        vel_ff, acc_ff, yaw_sp = _ZERO3, _ZERO3, self.hold_yaw
         self._rates_sp_direct = None
-        if self.mode == Mode.TAKEOFF:
-            self._tko_z = max(self.hold_pos[2], self._tko_z - p.takeoff_speed * dt)
-            pos_sp = np.array([self.hold_pos[0], self.hold_pos[1], self._tko_z])
-            if abs(est.pos[2] - self.hold_pos[2]) < 0.3:
+        mode = self.mode
+        if mode == Mode.TAKEOFF:
+            hx, hy, hz = pos_sp
+            self._tko_z = max(hz, self._tko_z - p.takeoff_speed * dt)
+            pos_sp = (hx, hy, self._tko_z)
+            if abs(ez - hz) < 0.3:
                 self.events.append("Takeoff complete")
                 self.mode = Mode.HOLD
-        elif self.mode == Mode.LAND:
-            pos_sp = np.array([self.hold_pos[0], self.hold_pos[1], np.nan])
-            vel_ff = np.array([0.0, 0.0, p.land_speed])
-            self._land_detect(est, dt)
-        elif self.mode == Mode.RTL:
-            alt = max(p.rtl_alt, -(est.pos[2] - self.home[2]))
-            z = self.home[2] - alt
-            if abs(est.pos[2] - z) > 1.0 and math.hypot(*(est.pos[:2] - self.home[:2])) > 1.0:
-                pos_sp = np.array([est.pos[0], est.pos[1], z]) if est.pos[2] > z + 1.0 else np.array(
-                    [self.home[0], self.home[1], z])
+        elif mode == Mode.LAND:
+            pos_sp = (pos_sp[0], pos_sp[1], math.nan)
+            vel_ff = (0.0, 0.0, p.land_speed)
+            self._land_detect(e.out_vel[2], dt)
+        elif mode == Mode.RTL:
+            hx, hy, hz = _floats3(self.home)
+            alt = max(p.rtl_alt, -(ez - hz))
+            z = hz - alt
+            if abs(ez - z) > 1.0 and math.hypot(ex - hx, ey - hy) > 1.0:
+                pos_sp = (ex, ey, z) if ez > z + 1.0 else (hx, hy, z)
             else:
-                pos_sp = np.array([self.home[0], self.home[1], z])
-            if math.hypot(*(est.pos[:2] - self.home[:2])) < 1.0:
-                self.set_mode(Mode.LAND, est)
-        elif self.mode == Mode.OFFBOARD and self.target is not None:
+                pos_sp = (hx, hy, z)
+            if math.hypot(ex - hx, ey - hy) < 1.0:
+                self.set_mode(Mode.LAND, e.publish())
+        elif mode == Mode.OFFBOARD and self.target is not None:
             t = self.target
             if isinstance(t, AttitudeTarget):
-                self._attitude_target(t, est)
+                self._attitude_target(t)
                 return
-            pos_sp = t.pos if t.pos is not None else np.full(3, np.nan)
-            vel_ff = t.vel if t.vel is not None else np.zeros(3)
-            acc_ff = t.acc if t.acc is not None else np.zeros(3)
+            pos_sp = _floats3(t.pos) if t.pos is not None else _NAN3
+            vel_ff = t.vel if t.vel is not None else _ZERO3
+            acc_ff = t.acc if t.acc is not None else _ZERO3
             if t.yaw is not None and math.isfinite(t.yaw):
                 yaw_sp = t.yaw
             elif t.yaw_rate is not None and math.isfinite(t.yaw_rate):
-                yaw_sp = wrap_angle(est.euler[2] + t.yaw_rate * 0.1)
+                yaw_sp = wrap_angle(e.out_euler[2] + t.yaw_rate * 0.1)
             else:
-                yaw_sp = est.euler[2] if t.pos is None else self._att_sp[1]
-            self.hold_pos = est.pos.copy()
-        # position -> velocity
-        pos_sp = np.asarray(pos_sp, float)
-        vel_ff = np.nan_to_num(np.asarray(vel_ff, float))
-        acc_ff = np.nan_to_num(np.asarray(acc_ff, float))
-        err = np.where(np.isnan(pos_sp), 0.0, pos_sp - est.pos)
-        vel_sp = np.asarray(g.pos_p) * err + vel_ff
-        h = math.hypot(vel_sp[0], vel_sp[1])
+                yaw_sp = e.out_euler[2] if t.pos is None else self._att_sp9[1]
+            self.hold_pos = np.array(e.out_pos)
+        # position -> velocity (a NaN setpoint component means "not controlled")
+        vfx, vfy, vfz = _finite_or_zero(vel_ff)
+        afx, afy, afz = _finite_or_zero(acc_ff)
+        px, py, pz = pos_sp
+        kx, ky, kz = g.pos_p
+        vsx = kx * (0.0 if px != px else px - ex) + vfx
+        vsy = ky * (0.0 if py != py else py - ey) + vfy
+        vsz = kz * (0.0 if pz != pz else pz - ez) + vfz
+        h = math.hypot(vsx, vsy)
         if h > g.max_vel_xy:
-            vel_sp[:2] *= g.max_vel_xy / h
-        vel_sp[2] = min(max(vel_sp[2], -g.max_vel_up), g.max_vel_down)
+            s = g.max_vel_xy / h
+            vsx, vsy = vsx * s, vsy * s
+        vsz = min(max(vsz, -g.max_vel_up), g.max_vel_down)
         # velocity -> acceleration
-        verr = vel_sp - est.vel
-        self._vel_int = np.clip(self._vel_int + verr * dt, -3.0, 3.0)
-        dvel = (est.vel - self._prev_vel) / dt
-        self._prev_vel = est.vel.copy()
-        acc_sp = np.asarray(g.vel_p) * verr + np.asarray(g.vel_i) * self._vel_int - np.asarray(g.vel_d) * dvel
-        acc_sp += acc_ff
-        h = math.hypot(acc_sp[0], acc_sp[1])
+        vx, vy, vz = e.out_vel
+        rx, ry, rz = vsx - vx, vsy - vy, vsz - vz
+        ix, iy, iz = self._vel_int
+        ix, iy, iz = _clip(ix + rx * dt, -3.0, 3.0), _clip(iy + ry * dt, -3.0, 3.0), _clip(iz + rz * dt, -3.0, 3.0)
+        self._vel_int = (ix, iy, iz)
+        qx, qy, qz = self._prev_vel
+        dx, dy, dz = (vx - qx) / dt, (vy - qy) / dt, (vz - qz) / dt
+        self._prev_vel = (vx, vy, vz)
+        (p0, p1, p2), (i0, i1, i2), (d0, d1, d2) = g.vel_p, g.vel_i, g.vel_d
+        asx = p0 * rx + i0 * ix - d0 * dx + afx
+        asy = p1 * ry + i1 * iy - d1 * dy + afy
+        asz = p2 * rz + i2 * iz - d2 * dz + afz
+        h = math.hypot(asx, asy)
         if h > g.max_acc_xy:
-            acc_sp[:2] *= g.max_acc_xy / h
-        self._thrust_vector(acc_sp, yaw_sp)
+            s = g.max_acc_xy / h
+            asx, asy = asx * s, asy * s
+        self._thrust_vector(asx, asy, asz, yaw_sp)
 
-    def _thrust_vector(self, acc_sp: np.ndarray, yaw_sp: float) -> None:
+    def _thrust_vector(self, ax: float, ay: float, az: float, yaw_sp: float) -> None:
         g = self.g
-        f = acc_sp - np.array([0.0, 0.0, GRAVITY])  # desired specific force (NED)
-        f[2] = min(f[2], -0.1 * GRAVITY)  # always some upward thrust
+        # desired specific force (NED), always with some upward thrust
+        fx, fy, fz = ax, ay, min(az - GRAVITY, -0.1 * GRAVITY)
         # limit tilt
-        tilt = math.atan2(math.hypot(f[0], f[1]), -f[2])
-        if tilt > g.max_tilt:
-            s = math.tan(g.max_tilt) * -f[2] / math.hypot(f[0], f[1])
-            f[:2] *= s
-        z_b = -f / np.linalg.norm(f)
-        x_c = np.array([math.cos(yaw_sp), math.sin(yaw_sp), 0.0])
-        y_b = cross(z_b, x_c)
-        y_b /= np.linalg.norm(y_b)
-        x_b = cross(y_b, z_b)
-        self._att_sp = (np.column_stack([x_b, y_b, z_b]), yaw_sp)
-        self._thrust = self.af.mass * float(np.linalg.norm(f))
+        h = math.hypot(fx, fy)
+        if math.atan2(h, -fz) > g.max_tilt:
+            s = math.tan(g.max_tilt) * -fz / h
+            fx, fy = fx * s, fy * s
+        n = math.sqrt(fx * fx + fy * fy + fz * fz)
+        zx, zy, zz = -fx / n, -fy / n, -fz / n
+        cy, sy = math.cos(yaw_sp), math.sin(yaw_sp)
+        # y_b = z_b x (cos yaw, sin yaw, 0), normalised; x_b = y_b x z_b
+        yx, yy, yz = -zz * sy, zz * cy, zx * sy - zy * cy
+        m = math.sqrt(yx * yx + yy * yy + yz * yz)
+        yx, yy, yz = yx / m, yy / m, yz / m
+        xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+        self._att_sp9 = ((xx, yx, zx, xy, yy, zy, xz, yz, zz), yaw_sp)
+        self._thrust = self.af.mass * n
 
-    def _attitude_target(self, t: AttitudeTarget, est: EstimatedState) -> None:
+    def _attitude_target(self, t: AttitudeTarget, est: EstimatedState | None = None) -> None:
         thrust = min(max(t.thrust, 0.0), 1.0) * 4.0 * self.af.max_motor_thrust
         self._thrust = thrust
         if t.rates is not None:
-            self._rates_sp_direct = np.asarray(t.rates, float)
+            self._rates_sp_direct = _floats3(t.rates)
         elif t.euler is not None:
-            self._att_sp = (matrix_from_euler(*t.euler), t.euler[2])
+            self._att_sp9 = (mat9_from_euler(*t.euler), t.euler[2])
 
-    def _land_detect(self, est: EstimatedState, dt: float) -> None:
-        descending = est.vel[2] > 0.15
+    def _land_detect(self, vz: float, dt: float) -> None:
+        descending = vz > 0.15
         if not descending and self._thrust < 0.8 * self.af.mass * GRAVITY:
             if self._landed_since is None:
                 self._landed_since = self.time
@@ -291,24 +405,35 @@ class Autopilot:
             self.disarm()
             self.mode = Mode.HOLD
 
-    def _inner(self, est: EstimatedState) -> np.ndarray:
-        g, af = self.g, self.af
-        r_sp, _ = self._att_sp
+    def _inner(self, e) -> tuple[float, float, float, float]:
+        att_p, max_rate, rate_p, rate_i, rate_d, inertia, mix_inv, t_lo, t_hi, kf = self._consts()
+        dt = self.dt
         if self._rates_sp_direct is not None:
-            rate_sp = self._rates_sp_direct
+            sx, sy, sz = self._rates_sp_direct
         else:
-            r = est.rot
-            e = r_sp.T @ r - r.T @ r_sp
-            e_r = 0.5 * np.array([e[2, 1], e[0, 2], e[1, 0]])
-            rate_sp = -np.asarray(g.att_p) * e_r
-        rate_sp = np.clip(rate_sp, -np.asarray(g.max_rate), np.asarray(g.max_rate))
-        rerr = rate_sp - est.rates
-        self._rate_int = np.clip(self._rate_int + rerr * self.dt, -0.3, 0.3)
-        drate = (rerr - self._prev_rate_err) / self.dt
-        self._prev_rate_err = rerr
-        ang_acc = np.asarray(g.rate_p) * rerr + np.asarray(g.rate_i) * self._rate_int + np.asarray(g.rate_d) * drate
-        torque = np.asarray(af.inertia) * ang_acc
-        thrusts = self._mix_inv @ np.array([self._thrust, torque[0], torque[1], torque[2]])
-        np.clip(thrusts, 0.02 * af.max_motor_thrust, af.max_motor_thrust, out=thrusts)
-        self.rotor_cmd = np.sqrt(thrusts / af.kf)
-        return self.rotor_cmd
+            # attitude error e_r = vee(R_sp^T R - R^T R_sp) / 2
+            a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._att_sp9[0]
+            b00, b01, b02, b10, b11, b12, b20, b21, b22 = e.out_rot
+            e21 = (a02 * b01 + a12 * b11 + a22 * b21) - (b02 * a01 + b12 * a11 + b22 * a21)
+            e02 = (a00 * b02 + a10 * b12 + a20 * b22) - (b00 * a02 + b10 * a12 + b20 * a22)
+            e10 = (a01 * b00 + a11 * b10 + a21 * b20) - (b01 * a00 + b11 * a10 + b21 * a20)
+            sx, sy, sz = -att_p[0] * (0.5 * e21), -att_p[1] * (0.5 * e02), -att_p[2] * (0.5 * e10)
+        mx, my, mz = max_rate
+        sx, sy, sz = _clip(sx, -mx, mx), _clip(sy, -my, my), _clip(sz, -mz, mz)
+        wx, wy, wz = e.out_rates
+        rx, ry, rz = sx - wx, sy - wy, sz - wz
+        ix, iy, iz = self._rate_int
+        ix, iy, iz = _clip(ix + rx * dt, -0.3, 0.3), _clip(iy + ry * dt, -0.3, 0.3), _clip(iz + rz * dt, -0.3, 0.3)
+        self._rate_int = (ix, iy, iz)
+        px, py, pz = self._prev_rate_err
+        self._prev_rate_err = (rx, ry, rz)
+        tx = inertia[0] * (rate_p[0] * rx + rate_i[0] * ix + rate_d[0] * ((rx - px) / dt))
+        ty = inertia[1] * (rate_p[1] * ry + rate_i[1] * iy + rate_d[1] * ((ry - py) / dt))
+        tz = inertia[2] * (rate_p[2] * rz + rate_i[2] * iz + rate_d[2] * ((rz - pz) / dt))
+        thrust = self._thrust
+        cmd = []
+        for m0, m1, m2, m3 in mix_inv:
+            f = _clip(m0 * thrust + m1 * tx + m2 * ty + m3 * tz, t_lo, t_hi)
+            cmd.append(math.sqrt(f / kf))
+        self._cmd = (cmd[0], cmd[1], cmd[2], cmd[3])
+        return self._cmd

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simulator.airframe import GRAVITY
-from simulator.rotations import cross, euler_from_matrix, matrix_from_euler, rotation_step, wrap_angle
-from simulator.sensors import SensorReadings
+from simulator.rotations import Mat9, Vec3, as_matrix, euler_from_mat9, mat9_from_euler, mat9_step, wrap_angle
+from simulator.sensors import RawReadings, SensorReadings
 
 GRAVITY_NED = np.array([0.0, 0.0, GRAVITY])
 
@@ -53,87 +53,148 @@ class EstimatedState:
 
 
 class Estimator:
+    """The filter. Its loop runs on plain floats (``update_fast``); ``state`` is the numpy
+    :class:`EstimatedState` (one persistent object, refreshed by :meth:`publish`)."""
+
     def __init__(self, dt: float, config: EstimatorConfig | None = None) -> None:
         self.dt = dt
         self.cfg = config or EstimatorConfig()
         self.reset(np.zeros(3), 0.0)
 
     def reset(self, pos: np.ndarray, yaw: float, vel: np.ndarray | None = None) -> None:
-        self._rot = matrix_from_euler(0.0, 0.0, yaw)  # internal, un-spoofed by the attitude channel
-        self.pos = np.asarray(pos, dtype=float).copy()
-        self.vel = np.zeros(3) if vel is None else np.asarray(vel, dtype=float).copy()
-        self._lin_acc = np.zeros(3)
-        self._last_gps_vel: np.ndarray | None = None
+        self._r: Mat9 = mat9_from_euler(0.0, 0.0, yaw)  # internal, un-spoofed by the attitude channel
+        self._p = [float(x) for x in np.asarray(pos, dtype=float)]
+        self._v = [0.0, 0.0, 0.0] if vel is None else [float(x) for x in np.asarray(vel, dtype=float)]
+        self._lin_acc: Vec3 = (0.0, 0.0, 0.0)
+        self._last_gps_vel: Vec3 | None = None
         self._rejected_since: float | None = None
         self._t = 0.0
-        self.state = EstimatedState(self.pos.copy(), self.vel.copy(), self._rot.copy(),
+        # outputs of the last update (plain floats)
+        self.out_pos: Vec3 = tuple(self._p)
+        self.out_vel: Vec3 = tuple(self._v)
+        self.out_rot: Mat9 = self._r
+        self.out_euler: Vec3 = (0.0, 0.0, yaw)
+        self.out_rates: Vec3 = (0.0, 0.0, 0.0)
+        self.gps_rejected = False
+        self.gps_innovation = 0.0
+        self.state = EstimatedState(np.array(self._p), np.array(self._v), as_matrix(self._r),
                                     (0.0, 0.0, yaw), np.zeros(3))
 
+    @property
+    def pos(self) -> np.ndarray:
+        return np.array(self._p)
+
+    @pos.setter
+    def pos(self, v) -> None:
+        self._p = [float(x) for x in np.asarray(v, dtype=float)]
+
+    @property
+    def vel(self) -> np.ndarray:
+        return np.array(self._v)
+
+    @vel.setter
+    def vel(self, v) -> None:
+        self._v = [float(x) for x in np.asarray(v, dtype=float)]
+
+    def publish(self) -> EstimatedState:
+        """Write the last update's outputs into ``state`` (new arrays) and return it."""
+        st = self.state
+        st.pos = np.array(self.out_pos)
+        st.vel = np.array(self.out_vel)
+        st.rot = as_matrix(self.out_rot)
+        st.euler = self.out_euler
+        st.rates = np.array(self.out_rates)
+        st.gps_rejected = self.gps_rejected
+        st.gps_innovation = self.gps_innovation
+        return st
+
     def update(self, r: SensorReadings) -> EstimatedState:
+        self.update_fast(RawReadings.from_readings(r))
+        return self.publish()
+
+    def update_fast(self, r: RawReadings) -> None:
+        """One filter step on plain-float readings; results in the ``out_*`` fields."""
         c, dt = self.cfg, self.dt
         self._t += dt
         # --- attitude: gyro integration + tilt + heading correction ---
-        expected_f = self._rot.T @ (self._lin_acc - GRAVITY_NED)
-        fn = np.linalg.norm(r.accel)
-        en = np.linalg.norm(expected_f)
-        corr = np.zeros(3)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._r
+        lx, ly, lz = self._lin_acc
+        lz -= GRAVITY
+        ex = r00 * lx + r10 * ly + r20 * lz  # expected specific force, body frame
+        ey = r01 * lx + r11 * ly + r21 * lz
+        ez = r02 * lx + r12 * ly + r22 * lz
+        ax, ay, az = r.accel
+        fn = math.sqrt(ax * ax + ay * ay + az * az)
+        en = math.sqrt(ex * ex + ey * ey + ez * ez)
+        cx = cy = cz = 0.0
         if fn > 1e-3 and en > 1e-3:
-            corr = c.k_tilt * cross(r.accel / fn, expected_f / en)
+            k = c.k_tilt / (fn * en)  # k_tilt * cross(accel / |accel|, expected / |expected|)
+            cx, cy, cz = k * (ay * ez - az * ey), k * (az * ex - ax * ez), k * (ax * ey - ay * ex)
         if r.new_mag:
-            yaw = math.atan2(self._rot[1, 0], self._rot[0, 0])
-            err = wrap_angle(r.mag_heading - yaw)
+            err = wrap_angle(r.mag_heading - math.atan2(r10, r00))
             # heading error about world z, expressed in body axes
-            corr = corr + c.k_heading * err * self._rot[2, :]
-        self._rot = rotation_step(self._rot, r.gyro + corr, dt)
+            k = c.k_heading * err
+            cx, cy, cz = cx + k * r20, cy + k * r21, cz + k * r22
+        gx, gy, gz = r.gyro
+        rot = self._r = mat9_step(self._r, gx + cx, gy + cy, gz + cz, dt)
         # the spoofed orientation channel (gyroscope attack) biases the output attitude
-        roll, pitch, yaw = euler_from_matrix(self._rot)
-        off = r.attitude_offset
-        if off[0] or off[1] or off[2]:
-            roll, pitch, yaw = roll + off[0], pitch + off[1], wrap_angle(yaw + off[2])
-            rot_out = matrix_from_euler(roll, pitch, yaw)
-        else:
-            rot_out = self._rot
+        roll, pitch, yaw = euler_from_mat9(rot)
+        o0, o1, o2 = r.attitude_offset
+        if o0 or o1 or o2:
+            roll, pitch, yaw = roll + o0, pitch + o1, wrap_angle(yaw + o2)
+            rot = mat9_from_euler(roll, pitch, yaw)
         # --- translation: dead reckoning on the (possibly spoofed) attitude ---
-        acc_ned = rot_out @ r.accel + GRAVITY_NED
-        self.vel += acc_ned * dt
-        self.pos += self.vel * dt
-        st = self.state
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        p, v = self._p, self._v
+        v[0] += (r00 * ax + r01 * ay + r02 * az) * dt
+        v[1] += (r10 * ax + r11 * ay + r12 * az) * dt
+        v[2] += (r20 * ax + r21 * ay + r22 * az + GRAVITY) * dt
+        p[0] += v[0] * dt
+        p[1] += v[1] * dt
+        p[2] += v[2] * dt
         if r.new_gps:
-            innov = r.gps_pos - self.pos
-            h = math.hypot(innov[0], innov[1])
-            st.gps_innovation = h
+            gp, gv = r.gps_pos, r.gps_vel
+            ix, iy, iz = gp[0] - p[0], gp[1] - p[1], gp[2] - p[2]
+            h = math.hypot(ix, iy)
+            self.gps_innovation = h
             if h > c.gps_gate:
                 if self._rejected_since is None:
                     self._rejected_since = self._t
-                st.gps_rejected = True
+                self.gps_rejected = True
                 if self._t - self._rejected_since >= c.gps_reset_timeout:
-                    self.pos[:2] = r.gps_pos[:2]
-                    self.vel[:2] = r.gps_vel[:2]
+                    p[0], p[1] = gp[0], gp[1]
+                    v[0], v[1] = gv[0], gv[1]
                     self._rejected_since = None
-                    st.gps_rejected = False
+                    self.gps_rejected = False
             else:
                 self._rejected_since = None
-                st.gps_rejected = False
-                self.pos[:2] += c.gps_pos_gain * innov[:2]
-                self.vel[:2] += c.gps_vel_from_pos * innov[:2] + c.gps_vel_gain * (r.gps_vel[:2] - self.vel[:2])
-                self.pos[2] += c.gps_z_gain * innov[2]
-                self.vel[2] += c.gps_z_gain * (r.gps_vel[2] - self.vel[2])
-            if self._last_gps_vel is not None:
-                la = (r.gps_vel - self._last_gps_vel) * 10.0
-                self._lin_acc = 0.7 * self._lin_acc + 0.3 * np.clip(la, -15.0, 15.0)
-            self._last_gps_vel = r.gps_vel.copy()
+                self.gps_rejected = False
+                kp, kv, kg, kz = c.gps_pos_gain, c.gps_vel_from_pos, c.gps_vel_gain, c.gps_z_gain
+                p[0] += kp * ix
+                p[1] += kp * iy
+                v[0] += kv * ix + kg * (gv[0] - v[0])
+                v[1] += kv * iy + kg * (gv[1] - v[1])
+                p[2] += kz * iz
+                v[2] += kz * (gv[2] - v[2])
+            last = self._last_gps_vel
+            if last is not None:
+                la = self._lin_acc
+                self._lin_acc = tuple(0.7 * la[i] + 0.3 * min(max((gv[i] - last[i]) * 10.0, -15.0), 15.0)
+                                      for i in range(3))
+            self._last_gps_vel = gv
         if r.new_baro:
-            dz = -r.baro_alt - self.pos[2]
-            self.pos[2] += c.baro_gain * dz
-            self.vel[2] += c.baro_vel_gain * dz
+            dz = -r.baro_alt - p[2]
+            p[2] += c.baro_gain * dz
+            v[2] += c.baro_vel_gain * dz
         if r.new_flow:
-            cy, sy = math.cos(yaw), math.sin(yaw)
+            cyaw, syaw = math.cos(yaw), math.sin(yaw)
             fx, fy = r.flow_vel
-            self.vel[0] += c.flow_gain * (cy * fx - sy * fy - self.vel[0])
-            self.vel[1] += c.flow_gain * (sy * fx + cy * fy - self.vel[1])
-        st.pos = self.pos.copy()
-        st.vel = self.vel.copy()
-        st.rot = rot_out
-        st.euler = (roll, pitch, yaw)
-        st.rates = r.gyro + r.rate_offset
-        return st
+            g = c.flow_gain
+            v[0] += g * (cyaw * fx - syaw * fy - v[0])
+            v[1] += g * (syaw * fx + cyaw * fy - v[1])
+        self.out_pos = (p[0], p[1], p[2])
+        self.out_vel = (v[0], v[1], v[2])
+        self.out_rot = rot
+        self.out_euler = (roll, pitch, yaw)
+        q0, q1, q2 = r.rate_offset
+        self.out_rates = (gx + q0, gy + q1, gz + q2)

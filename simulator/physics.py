@@ -5,6 +5,10 @@ Rotor speeds follow their commands with a first-order lag; each rotor gives thru
 ``kf w^2`` along -z_body and a reaction torque ``km w^2`` about z_body. The summed
 wrench, plus linear drag, is applied at the centre of mass; gravity and ground
 contact are PyBullet's.
+
+The per-step work is done on plain floats (3-tuples, row-major 9-tuple matrices):
+numpy's per-call overhead dwarfs 3-vector arithmetic. :attr:`QuadPhysics.state` builds
+the numpy :class:`TrueState` only when it is read.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import numpy as np
 import pybullet as p
 
 from simulator.airframe import GRAVITY, Airframe
-from simulator.rotations import ENU_TO_NED, FLU_TO_FRD, matrix_from_euler, quaternion_from_matrix
+from simulator.rotations import ENU_TO_NED, FLU_TO_FRD, Mat9, Vec3, matrix_from_euler, quaternion_from_matrix
 
 
 @dataclass
@@ -38,7 +42,12 @@ class TrueState:
 
 
 class QuadPhysics:
-    """One quadrotor in its own PyBullet client."""
+    """One quadrotor in its own PyBullet client.
+
+    The float fields ``pos``, ``vel``, ``acc`` (3-tuples, NED), ``rot`` (row-major
+    9-tuple, body FRD -> NED), ``rates`` (body), ``on_ground`` and ``impact_speed``
+    are the truth after the last step; ``state`` is the same as a :class:`TrueState`.
+    """
 
     def __init__(self, airframe: Airframe, dt: float = 1.0 / 240.0, gui: bool = False) -> None:
         self.airframe = airframe
@@ -71,78 +80,133 @@ class QuadPhysics:
             ]
         )
         self.mix = mix  # [T, tx, ty, tz] = mix @ motor_thrusts
-        self.rotor_speed = np.zeros(4)
+        self._mix_rows = tuple(tuple(float(v) for v in row) for row in mix[1:])
+        self._rotor = [0.0, 0.0, 0.0, 0.0]
         self._alpha = min(1.0, dt / airframe.motor_time_constant)
-        self._drag = np.array([airframe.drag_xy, airframe.drag_xy, airframe.drag_z])
+        self._drag = (float(airframe.drag_xy), float(airframe.drag_xy), float(airframe.drag_z))
+        self._near_ground = self.rest_height + 0.05
         self._was_on_ground = True
         self._impact = 0.0
-        self.state = self._read(np.zeros(3))
+        self._state: TrueState | None = None
+        self.acc: Vec3 = (0.0, 0.0, 0.0)
+        self.on_ground = False
+        self.impact_speed = 0.0
+        self._read((0.0, 0.0, 0.0))
 
     def close(self) -> None:
         if p.isConnected(self.client):
             p.disconnect(self.client)
 
+    # ------------------------------------------------------------------ truth
+    @property
+    def state(self) -> TrueState:
+        """The truth after the last step, as numpy arrays (built on first read, then cached)."""
+        if self._state is None:
+            self._state = TrueState(
+                np.array(self.pos), np.array(self.vel), np.array(self.acc),
+                np.array(self.rot).reshape(3, 3), np.array(self.rates), self.on_ground, self.impact_speed,
+            )
+        return self._state
+
+    @state.setter
+    def state(self, s: TrueState) -> None:
+        self.pos, self.vel, self.acc = (tuple(np.asarray(v, dtype=float).tolist()) for v in (s.pos, s.vel, s.acc))
+        self.rot = tuple(np.asarray(s.rot, dtype=float).ravel().tolist())
+        self.rates = tuple(np.asarray(s.rates, dtype=float).tolist())
+        self.on_ground, self.impact_speed = bool(s.on_ground), float(s.impact_speed)
+        self._state = s
+
+    @property
+    def rotor_speed(self) -> np.ndarray:
+        """Current (lagged) rotor speeds, rad/s."""
+        return np.array(self._rotor)
+
+    @rotor_speed.setter
+    def rotor_speed(self, w) -> None:
+        self._rotor = [float(x) for x in np.broadcast_to(np.asarray(w, dtype=float), (4,))]
+
+    # ------------------------------------------------------------------ stepping
     def reset(self, pos_ned: np.ndarray, yaw: float = 0.0, rotor_speed: float = 0.0,
               vel_ned: np.ndarray | None = None) -> None:
         """Place the vehicle; a position below the resting height puts it on the ground."""
         pos = np.asarray(pos_ned, dtype=float).copy()
         pos[2] = min(pos[2], -self.rest_height)
         r_enu = ENU_TO_NED @ matrix_from_euler(0.0, 0.0, yaw) @ FLU_TO_FRD
-        quat = _quat_xyzw(r_enu)
+        w, qx, qy, qz = quaternion_from_matrix(r_enu)
         p.resetBasePositionAndOrientation(
-            self.body, (ENU_TO_NED @ pos).tolist(), quat, physicsClientId=self.client
+            self.body, (ENU_TO_NED @ pos).tolist(), [qx, qy, qz, w], physicsClientId=self.client
         )
         v = np.zeros(3) if vel_ned is None else np.asarray(vel_ned, dtype=float)
         p.resetBaseVelocity(self.body, (ENU_TO_NED @ v).tolist(), [0, 0, 0], physicsClientId=self.client)
-        self.rotor_speed[:] = rotor_speed
-        self.state = self._read(v)
-        self.state.on_ground = pos[2] >= -self.rest_height - 1e-3
-        self._was_on_ground = self.state.on_ground
+        self._rotor = [float(rotor_speed)] * 4
+        self._read(tuple(v.tolist()))
+        self.on_ground = bool(pos[2] >= -self.rest_height - 1e-3)
+        self._was_on_ground = self.on_ground
         self._impact = 0.0
-        self.state.impact_speed = 0.0
+        self.impact_speed = 0.0
 
-    def step(self, rotor_cmd: np.ndarray) -> TrueState:
+    def step(self, rotor_cmd) -> TrueState:
         """Advance one physics step with commanded rotor speeds (rad/s)."""
-        af = self.airframe
-        cmd = np.clip(rotor_cmd, 0.0, af.max_rotor_speed)
-        self.rotor_speed += self._alpha * (cmd - self.rotor_speed)
-        thrusts = af.kf * self.rotor_speed * self.rotor_speed
-        wrench = self.mix @ thrusts
-        s = self.state
-        rot = s.rot
-        v_body = rot.T @ s.vel
-        f_body = -self._drag * v_body
-        f_body[2] -= wrench[0]
-        force_enu = ENU_TO_NED @ (rot @ f_body)
-        torque_enu = ENU_TO_NED @ (rot @ wrench[1:])
-        c = self.client
-        pos_enu = (s.pos[1], s.pos[0], -s.pos[2])
-        p.applyExternalForce(self.body, -1, force_enu.tolist(), pos_enu, p.WORLD_FRAME, physicsClientId=c)
-        p.applyExternalTorque(self.body, -1, torque_enu.tolist(), p.WORLD_FRAME, physicsClientId=c)
-        p.stepSimulation(physicsClientId=c)
-        prev_vel = s.vel
-        self.state = self._read(prev_vel)
+        w = np.asarray(rotor_cmd, dtype=float).tolist()
+        self.step_fast(w[0], w[1], w[2], w[3])
         return self.state
 
-    def _read(self, prev_vel: np.ndarray) -> TrueState:
+    def step_fast(self, w1: float, w2: float, w3: float, w4: float) -> None:
+        """:meth:`step` without building the numpy state."""
+        af = self.airframe
+        top, a, kf = af.max_rotor_speed, self._alpha, af.kf
+        r = self._rotor
+        thrusts = []
+        for i, cmd in enumerate((w1, w2, w3, w4)):
+            cmd = 0.0 if cmd < 0.0 else (top if cmd > top else cmd)  # NaN passes, as np.clip
+            wi = r[i] + a * (cmd - r[i])
+            r[i] = wi
+            thrusts.append(kf * wi * wi)
+        t1, t2, t3, t4 = thrusts
+        (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = self._mix_rows
+        tx = m10 * t1 + m11 * t2 + m12 * t3 + m13 * t4
+        ty = m20 * t1 + m21 * t2 + m22 * t3 + m23 * t4
+        tz = m30 * t1 + m31 * t2 + m32 * t3 + m33 * t4
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self.rot
+        vx, vy, vz = self.vel
+        dx, dy, dz = self._drag
+        # drag in the body frame, thrust along -z_body
+        fx = -dx * (r00 * vx + r10 * vy + r20 * vz)
+        fy = -dy * (r01 * vx + r11 * vy + r21 * vz)
+        fz = -dz * (r02 * vx + r12 * vy + r22 * vz) - (t1 + t2 + t3 + t4)
+        # body FRD -> NED -> ENU (swap x/y, negate z)
+        force = (r10 * fx + r11 * fy + r12 * fz, r00 * fx + r01 * fy + r02 * fz, -(r20 * fx + r21 * fy + r22 * fz))
+        torque = (r10 * tx + r11 * ty + r12 * tz, r00 * tx + r01 * ty + r02 * tz, -(r20 * tx + r21 * ty + r22 * tz))
+        c, body = self.client, self.body
+        px, py, pz = self.pos
+        p.applyExternalForce(body, -1, force, (py, px, -pz), p.WORLD_FRAME, physicsClientId=c)
+        p.applyExternalTorque(body, -1, torque, p.WORLD_FRAME, physicsClientId=c)
+        p.stepSimulation(physicsClientId=c)
+        self._read(self.vel)
+
+    def _read(self, prev_vel: Vec3) -> None:
         c = self.client
         pos_enu, quat = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
-        vel_enu, omega_enu = p.getBaseVelocity(self.body, physicsClientId=c)
-        r_enu = np.array(p.getMatrixFromQuaternion(quat)).reshape(3, 3)
-        rot = ENU_TO_NED @ r_enu @ FLU_TO_FRD
-        pos = np.array([pos_enu[1], pos_enu[0], -pos_enu[2]])
-        vel = np.array([vel_enu[1], vel_enu[0], -vel_enu[2]])
-        rates = rot.T @ np.array([omega_enu[1], omega_enu[0], -omega_enu[2]])
-        acc = (vel - prev_vel) / self.dt
+        vel_enu, om = p.getBaseVelocity(self.body, physicsClientId=c)
+        a, b, cc, d, e, f, g, h, i = p.getMatrixFromQuaternion(quat)
+        # ENU_TO_NED @ R_enu @ FLU_TO_FRD: swap rows 0/1, negate row 2, negate columns 1/2
+        rot: Mat9 = (d, -e, -f, a, -b, -cc, -g, h, i)
+        self.rot = rot
+        x, y, z = pos_enu[1], pos_enu[0], -pos_enu[2]
+        vx, vy, vz = vel_enu[1], vel_enu[0], -vel_enu[2]
+        self.pos = (x, y, z)
+        self.vel = (vx, vy, vz)
+        wx, wy, wz = om[1], om[0], -om[2]
+        self.rates = (d * wx + a * wy - g * wz, -e * wx - b * wy + h * wz, -f * wx - cc * wy + i * wz)
+        pvx, pvy, pvz = prev_vel
+        dt = self.dt
+        self.acc = ((vx - pvx) / dt, (vy - pvy) / dt, (vz - pvz) / dt)
         on_ground = False
-        if -pos[2] < self.rest_height + 0.05:
+        if -z < self._near_ground:
             on_ground = bool(p.getContactPoints(self.body, self.ground, physicsClientId=c))
             if on_ground and not self._was_on_ground:
-                self._impact = float(max(prev_vel[2], 0.0))
+                self._impact = float(max(pvz, 0.0))
         self._was_on_ground = on_ground
-        return TrueState(pos, vel, acc, rot, rates, on_ground, self._impact)
-
-
-def _quat_xyzw(r: np.ndarray) -> list[float]:
-    w, x, y, z = quaternion_from_matrix(r)
-    return [x, y, z, w]
+        self.on_ground = on_ground
+        self.impact_speed = self._impact
+        self._state = None

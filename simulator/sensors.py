@@ -2,19 +2,23 @@
 
 Readings are clean-plus-noise here; attacks are added afterwards (``attacks.py``), so
 the same noise realisation is seen with and without an attack for the same seed.
+
+The simulator's loop works on :class:`RawReadings` (plain floats); the numpy
+:class:`SensorReadings` is built from it when someone reads ``SensorSuite.readings``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from simulator.airframe import GRAVITY
 from simulator.physics import TrueState
-from simulator.rotations import euler_from_matrix
 
 GRAVITY_NED = np.array([0.0, 0.0, GRAVITY])
+_ZERO3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -55,17 +59,61 @@ class SensorReadings:
     new_flow: bool = False
 
 
+class RawReadings:
+    """:class:`SensorReadings` as plain floats and tuples (the hot loop's form)."""
+
+    __slots__ = ("gyro", "accel", "gps_pos", "gps_vel", "mag_heading", "baro_alt", "flow_vel",
+                 "attitude_offset", "rate_offset", "new_gps", "new_baro", "new_mag", "new_flow")
+
+    def __init__(self) -> None:
+        self.gyro = _ZERO3
+        self.accel = (0.0, 0.0, -GRAVITY)
+        self.gps_pos = _ZERO3
+        self.gps_vel = _ZERO3
+        self.mag_heading = 0.0
+        self.baro_alt = 0.0
+        self.flow_vel = (0.0, 0.0)
+        self.attitude_offset = _ZERO3
+        self.rate_offset = _ZERO3
+        self.new_gps = self.new_baro = self.new_mag = self.new_flow = False
+
+    def copy(self) -> RawReadings:
+        c = RawReadings.__new__(RawReadings)
+        for k in RawReadings.__slots__:
+            setattr(c, k, getattr(self, k))
+        return c
+
+    @classmethod
+    def from_readings(cls, r: SensorReadings) -> RawReadings:
+        raw = cls.__new__(cls)
+        for k in ("gyro", "accel", "gps_pos", "gps_vel", "flow_vel", "attitude_offset", "rate_offset"):
+            setattr(raw, k, tuple(np.asarray(getattr(r, k), dtype=float).tolist()))
+        raw.mag_heading, raw.baro_alt = float(r.mag_heading), float(r.baro_alt)
+        raw.new_gps, raw.new_baro, raw.new_mag, raw.new_flow = r.new_gps, r.new_baro, r.new_mag, r.new_flow
+        return raw
+
+    def write_to(self, r: SensorReadings) -> SensorReadings:
+        """Fill ``r`` (new arrays, as a fresh sample would) and return it."""
+        r.gyro, r.accel = np.array(self.gyro), np.array(self.accel)
+        r.gps_pos, r.gps_vel = np.array(self.gps_pos), np.array(self.gps_vel)
+        r.mag_heading, r.baro_alt = self.mag_heading, self.baro_alt
+        r.flow_vel = np.array(self.flow_vel)
+        r.attitude_offset, r.rate_offset = np.array(self.attitude_offset), np.array(self.rate_offset)
+        r.new_gps, r.new_baro, r.new_mag, r.new_flow = self.new_gps, self.new_baro, self.new_mag, self.new_flow
+        return r
+
+
 class _NoiseBank:
     """Draws standard-normal noise in blocks (one RNG call per second, not per sample)."""
 
     def __init__(self, rng: np.random.Generator, width: int, block: int = 256) -> None:
         self.rng, self.width, self.block = rng, width, block
-        self._buf = rng.standard_normal((block, width))
+        self._buf = rng.standard_normal((block, width)).tolist()
         self._i = 0
 
-    def next(self) -> np.ndarray:
+    def next(self) -> list[float]:
         if self._i == self.block:
-            self._buf = self.rng.standard_normal((self.block, self.width))
+            self._buf = self.rng.standard_normal((self.block, self.width)).tolist()
             self._i = 0
         row = self._buf[self._i]
         self._i += 1
@@ -84,6 +132,7 @@ class SensorSuite:
             "mag": max(1, round(physics_hz / self.cfg.mag_hz)),
             "flow": max(1, round(physics_hz / self.cfg.flow_hz)),
         }
+        self._periods = (self._every["gps"], self._every["baro"], self._every["mag"], self._every["flow"])
         self.reset(seed)
 
     def reset(self, seed: int) -> None:
@@ -91,31 +140,62 @@ class SensorSuite:
         self._imu = _NoiseBank(rng, 6)
         self._slow = _NoiseBank(rng, 6 + 1 + 1 + 2)
         self._tick = 0
-        self.readings = SensorReadings()
+        self.raw = RawReadings()
+        self._readings = SensorReadings()
+        self._stale = False
+
+    @property
+    def readings(self) -> SensorReadings:
+        """The latest clean readings (one persistent object, refreshed when read)."""
+        if self._stale:
+            self.raw.write_to(self._readings)
+            self._stale = False
+        return self._readings
+
+    @readings.setter
+    def readings(self, r: SensorReadings) -> None:
+        self._readings, self.raw, self._stale = r, RawReadings.from_readings(r), False
 
     def sample(self, s: TrueState) -> SensorReadings:
-        c, r = self.cfg, self.readings
-        n = self._imu.next()
-        r.gyro = s.rates + c.gyro_std * n[:3]
-        r.accel = s.rot.T @ (s.acc - GRAVITY_NED) + c.accel_std * n[3:]
-        if s.on_ground:  # resting on the ground the contact force holds it up
-            r.accel = s.rot.T @ (-GRAVITY_NED) + c.accel_std * n[3:]
+        self.sample_fast(tuple(s.pos.tolist()), tuple(s.vel.tolist()), tuple(s.acc.tolist()),
+                         tuple(np.asarray(s.rot).ravel().tolist()), tuple(s.rates.tolist()), s.on_ground)
+        return self.readings
+
+    def sample_fast(self, pos, vel, acc, rot, rates, on_ground: bool) -> RawReadings:
+        """:meth:`sample` on float tuples (``rot`` row-major 9-tuple); updates and returns ``raw``."""
+        c, r = self.cfg, self.raw
+        n0, n1, n2, n3, n4, n5 = self._imu.next()
+        gs, acs = c.gyro_std, c.accel_std
+        r.gyro = (rates[0] + gs * n0, rates[1] + gs * n1, rates[2] + gs * n2)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
+        if on_ground:  # resting on the ground the contact force holds it up
+            g = -GRAVITY
+            r.accel = (r20 * g + acs * n3, r21 * g + acs * n4, r22 * g + acs * n5)
+        else:
+            fx, fy, fz = acc[0], acc[1], acc[2] - GRAVITY
+            r.accel = (r00 * fx + r10 * fy + r20 * fz + acs * n3, r01 * fx + r11 * fy + r21 * fz + acs * n4,
+                       r02 * fx + r12 * fy + r22 * fz + acs * n5)
         t = self._tick
-        r.new_gps = t % self._every["gps"] == 0
-        r.new_baro = t % self._every["baro"] == 0
-        r.new_mag = t % self._every["mag"] == 0
-        r.new_flow = t % self._every["flow"] == 0
-        if r.new_gps or r.new_baro or r.new_mag or r.new_flow:
+        pg, pb, pm, pf = self._periods
+        new_gps = r.new_gps = t % pg == 0
+        new_baro = r.new_baro = t % pb == 0
+        new_mag = r.new_mag = t % pm == 0
+        new_flow = r.new_flow = t % pf == 0
+        if new_gps or new_baro or new_mag or new_flow:
             m = self._slow.next()
-            if r.new_gps:
-                r.gps_pos = s.pos + np.asarray(c.gps_pos_std) * m[:3]
-                r.gps_vel = s.vel + c.gps_vel_std * m[3:6]
-            if r.new_mag:
-                r.mag_heading = euler_from_matrix(s.rot)[2] + c.mag_std * m[6]
-            if r.new_baro:
-                r.baro_alt = -s.pos[2] + c.baro_std * m[7]
-            if r.new_flow:
-                v_body = s.rot.T @ s.vel
-                r.flow_vel = v_body[:2] + c.flow_std * m[8:10]
-        self._tick += 1
+            if new_gps:
+                sx, sy, sz = c.gps_pos_std
+                vs = c.gps_vel_std
+                r.gps_pos = (pos[0] + sx * m[0], pos[1] + sy * m[1], pos[2] + sz * m[2])
+                r.gps_vel = (vel[0] + vs * m[3], vel[1] + vs * m[4], vel[2] + vs * m[5])
+            if new_mag:
+                r.mag_heading = math.atan2(r10, r00) + c.mag_std * m[6]
+            if new_baro:
+                r.baro_alt = -pos[2] + c.baro_std * m[7]
+            if new_flow:
+                vx, vy, vz = vel
+                r.flow_vel = (r00 * vx + r10 * vy + r20 * vz + c.flow_std * m[8],
+                              r01 * vx + r11 * vy + r21 * vz + c.flow_std * m[9])
+        self._tick = t + 1
+        self._stale = True
         return r

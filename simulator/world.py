@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from simulator.airframe import Airframe, load_airframe
-from simulator.attacks import AttackSchedule, AttackState, apply_attack
+from simulator.attacks import AttackSchedule, AttackState, RawAttack, apply_attack_fast
 from simulator.autopilot import Autopilot, AutopilotParams, Mode
 from simulator.estimator import EstimatedState, Estimator, EstimatorConfig
 from simulator.physics import QuadPhysics, TrueState
@@ -43,7 +43,7 @@ class Simulation:
         self.autopilot = Autopilot(self.airframe, physics_hz, params=autopilot_params)
         self.schedule = AttackSchedule()
         self.attack_state = AttackState()
-        self.readings: SensorReadings = self.sensors.readings
+        self.readings = self.sensors.readings
         self.seed = seed
         self.time = 0.0
         self.steps = 0
@@ -76,6 +76,7 @@ class Simulation:
         self.attack_state = AttackState()
         self.readings = self.sensors.readings
         self._est_for_control = self.estimator.state
+        self._control_est = self.estimator if self._clean_estimator is None else self._clean_estimator
 
     def close(self) -> None:
         self.physics.close()
@@ -95,6 +96,32 @@ class Simulation:
         """The estimate the autopilot's loops fly on."""
         return self._est_for_control
 
+    @property
+    def readings(self) -> SensorReadings:
+        """The (possibly attacked) readings the estimator received at the last step."""
+        if self._readings is None:
+            raw = self._raw_readings
+            self._readings = self.sensors.readings if raw is self.sensors.raw else raw.write_to(SensorReadings())
+        return self._readings
+
+    @readings.setter
+    def readings(self, r: SensorReadings) -> None:
+        self._readings = r
+        self._raw_readings = None
+
+    @property
+    def attack_state(self) -> AttackState:
+        """Biases applied at the last step and the privileged summary."""
+        if self._attack_state is None:
+            raw = self._raw_attack
+            self._attack_state = AttackState() if raw is None else raw.to_state()
+        return self._attack_state
+
+    @attack_state.setter
+    def attack_state(self, st: AttackState) -> None:
+        self._attack_state = st
+        self._raw_attack = None
+
     def attack_time(self) -> float | None:
         """Time on the schedule's clock (None while it has not started)."""
         if self.schedule.reference == "arming":
@@ -104,20 +131,30 @@ class Simulation:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` physics steps."""
-        ap, est, clean_est = self.autopilot, self.estimator, self._clean_estimator
+        phys, sensors, schedule = self.physics, self.sensors, self.schedule
+        ap, est, clean_est, ctrl = self.autopilot, self.estimator, self._clean_estimator, self._control_est
+        dt = self.dt
+        raw_attack: RawAttack | None = None
+        attacked = sensors.raw
         for _ in range(n):
-            truth = self.physics.state
-            clean = self.sensors.sample(truth)
-            ta = self.attack_time()
-            st = self.schedule.evaluate(ta) if (ta is not None and self.schedule.specs) else AttackState()
-            self.attack_state = st
-            attacked = apply_attack(clean, st)
-            self.readings = attacked
-            e = est.update(attacked)
+            clean = sensors.sample_fast(phys.pos, phys.vel, phys.acc, phys.rot, phys.rates, phys.on_ground)
+            raw_attack = None
+            if schedule.specs:
+                ta = self.attack_time()
+                if ta is not None:
+                    raw_attack = schedule.evaluate_fast(ta)
+            attacked = apply_attack_fast(clean, raw_attack)
+            est.update_fast(attacked)
             if clean_est is not None:
-                e = clean_est.update(clean)
-            self._est_for_control = e
-            cmd = ap.update(e)
-            self.physics.step(cmd)
-            self.time += self.dt
+                clean_est.update_fast(clean)
+            w1, w2, w3, w4 = ap.update_fast(ctrl)
+            phys.step_fast(w1, w2, w3, w4)
+            self.time += dt
             self.steps += 1
+        if n > 0:
+            self._raw_attack, self._attack_state = raw_attack, None
+            self._raw_readings, self._readings = attacked, None
+            est.publish()
+            if clean_est is not None:
+                clean_est.publish()
+            self._est_for_control = ctrl.state

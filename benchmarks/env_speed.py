@@ -1,0 +1,139 @@
+"""Env steps/s of the whole pipeline against a bare PyBullet loop measured in the same run.
+
+    .venv/bin/python benchmarks/env_speed.py [--seconds 5] [--attacks none,gps,gyro,mag+flow]
+
+(a) bare PyBullet: one rigid body in DIRECT mode, applyExternalForce + stepSimulation at
+    240 Hz, 8 physics steps per "env step" - the floor any PyBullet simulator pays;
+(b) ``gymnasium.make("armor/GoalReach-v0", attack=...)`` - physics, sensors, attacks,
+    estimator, autopilot, observation and reward - at 30 Hz control (8 physics steps
+    per env step), random actions and the plain "head for the goal" action, resets
+    included.
+
+Each figure is the best of ``--repeats`` timed windows (the machine is shared, so the
+best window is the least disturbed one). The gym-pybullet-drones HoverAviary figure is
+QUOTED from ``shared/notes/simulator-and-method.md`` section 2.9, not measured here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numpy as np
+
+PHYSICS_PER_STEP = 8  # 240 Hz physics, 30 Hz control
+# QUOTED, not measured in this run: gym-pybullet-drones HoverAviary, PID actions,
+# PYB physics, 240/30 Hz, resets included, on a 2-vCPU Xeon (notes section 2.9).
+HOVER_AVIARY_PID_QUOTED = 1530.0
+TARGET_FACTOR = 3.0
+
+
+def bare_pybullet(seconds: float) -> float:
+    """Env steps/s of a bare loop: 8 x (applyExternalForce + stepSimulation)."""
+    import pybullet as p
+
+    c = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setTimeStep(1.0 / 240.0, physicsClientId=c)
+        p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c)
+        shape = p.createCollisionShape(p.GEOM_CYLINDER, radius=0.3, height=0.12, physicsClientId=c)
+        body = p.createMultiBody(2.0, shape, basePosition=[0, 0, 5], physicsClientId=c)
+        hover = [0.0, 0.0, 2.0 * 9.81]
+        n = 0
+        t0 = time.perf_counter()
+        deadline = t0 + seconds
+        while True:
+            for _ in range(PHYSICS_PER_STEP):
+                p.applyExternalForce(body, -1, hover, (0.0, 0.0, 0.0), p.LINK_FRAME, physicsClientId=c)
+                p.stepSimulation(physicsClientId=c)
+            n += 1
+            if n % 2400 == 0:  # an "episode" of 80 s, like the env's
+                p.resetBasePositionAndOrientation(body, [0, 0, 5], [0, 0, 0, 1], physicsClientId=c)
+            if n % 64 == 0 and time.perf_counter() >= deadline:
+                break
+        return n / (time.perf_counter() - t0)
+    finally:
+        p.disconnect(c)
+
+
+def whole_env(attack: str | list[str] | None, policy: str, seconds: float, seed: int = 0) -> tuple[float, int]:
+    """Env steps/s of armor/GoalReach-v0 (resets included) and the number of episodes started."""
+    import gymnasium as gym
+
+    import training  # noqa: F401  (registers the env)
+    from armor_mav.observation import action_towards
+
+    env = gym.make("armor/GoalReach-v0", attack=attack)
+    try:
+        rng = np.random.default_rng(seed)
+        obs, _ = env.reset(seed=seed)
+        episodes, n = 1, 0
+        t0 = time.perf_counter()
+        deadline = t0 + seconds
+        while True:
+            if policy == "random":
+                a = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
+            else:
+                a = action_towards(obs).astype(np.float32)
+            obs, _, term, trunc, _ = env.step(a)
+            n += 1
+            if term or trunc:
+                obs, _ = env.reset()
+                episodes += 1
+            if n % 32 == 0 and time.perf_counter() >= deadline:
+                break
+        return n / (time.perf_counter() - t0), episodes
+    finally:
+        env.close()
+
+
+def _attack_arg(text: str) -> str | list[str] | None:
+    if text == "sampled":
+        return None
+    return text.split("+") if "+" in text else text
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=4.0, help="length of each timed window")
+    ap.add_argument("--repeats", type=int, default=2, help="timed windows per figure (best is kept)")
+    ap.add_argument("--attacks", default="none,gps,gyro,mag+flow,sampled",
+                    help="comma-separated attack settings (family, a+b, 'none', 'sampled')")
+    ap.add_argument("--policies", default="random,towards", help="random and/or towards (head for the goal)")
+    args = ap.parse_args(argv)
+    if args.seconds <= 0 or args.repeats < 1:
+        print("error: --seconds must be > 0 and --repeats >= 1", file=sys.stderr)
+        return 2
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+    bare = max(bare_pybullet(args.seconds) for _ in range(args.repeats))
+    print(f"bare PyBullet loop (8 x applyExternalForce+stepSimulation): {bare:10.0f} env steps/s "
+          f"({bare * PHYSICS_PER_STEP:.0f} physics steps/s)")
+    target = TARGET_FACTOR * HOVER_AVIARY_PID_QUOTED
+    print(f"HoverAviary PID 240/30 Hz (QUOTED from notes section 2.9, not measured): "
+          f"{HOVER_AVIARY_PID_QUOTED:.0f} steps/s; target {TARGET_FACTOR:g}x = {target:.0f} steps/s")
+    print(f"{'attack':>12} {'policy':>8} {'steps/s':>9} {'env/bare':>9} {'vs quoted HoverAviary':>22}")
+    worst = float("inf")
+    for attack in args.attacks.split(","):
+        for policy in args.policies.split(","):
+            if policy not in ("random", "towards"):
+                print(f"error: unknown policy {policy!r}", file=sys.stderr)
+                return 2
+            runs = [whole_env(_attack_arg(attack), policy, args.seconds, seed=k) for k in range(args.repeats)]
+            rate = max(r for r, _ in runs)
+            worst = min(worst, rate)
+            print(f"{attack:>12} {policy:>8} {rate:9.0f} {rate / bare:9.3f} {rate / HOVER_AVIARY_PID_QUOTED:21.2f}x")
+    print(f"slowest setting: {worst:.0f} env steps/s = {worst / HOVER_AVIARY_PID_QUOTED:.2f}x the quoted "
+          f"HoverAviary figure ({'meets' if worst >= target else 'below'} the {target:.0f} target)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
