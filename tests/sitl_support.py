@@ -1,0 +1,94 @@
+"""Helpers for the SITL tests: start ``armor-mav sitl`` as a real subprocess on free ports."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """n distinct UDP ports that are free on 127.0.0.1 right now."""
+    socks, ports = [], []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        ports.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return ports
+
+
+class Sitl:
+    """A running ``armor-mav sitl``: api link ``api_bind -> api_remote``, gcs link ``gcs_bind -> gcs_remote``."""
+
+    def __init__(self, log_path: Path, *args: str) -> None:
+        self.api_bind, self.api_remote, self.gcs_bind, self.gcs_remote = free_udp_ports(4)
+        self.log_path = log_path
+        cmd = [sys.executable, "-m", "armor_mav.cli", "sitl", "--api-link", f"{self.api_bind}:{self.api_remote}",
+               "--gcs-link", f"{self.gcs_bind}:{self.gcs_remote}", *args]
+        self._log = open(log_path, "w")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        deadline = time.monotonic() + 30
+        while "armor-mav sitl ready" not in self.log():
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"sitl exited with {self.proc.returncode}:\n{self.log()}")
+            if time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError(f"sitl did not start:\n{self.log()}")
+            time.sleep(0.05)
+
+    def log(self) -> str:
+        return self.log_path.read_text()
+
+    def connect(self, which: str = "api", source_system: int = 245, source_component: int = 190):
+        """A pymavlink client listening where the SITL sends (like MAVSDK's udpin)."""
+        port = self.api_remote if which == "api" else self.gcs_remote
+        c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=source_system,
+                                       source_component=source_component)
+        if c.wait_heartbeat(timeout=10) is None:
+            raise RuntimeError("no heartbeat from the sitl")
+        return c
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._log.close()
+        return self.proc.returncode
+
+
+def command(c, cmd: int, *params: float, timeout: float = 3.0, target_component: int = 1):
+    """Send COMMAND_LONG and return its COMMAND_ACK (None on timeout)."""
+    p = list(params) + [0.0] * (7 - len(params))
+    c.mav.command_long_send(1, target_component, cmd, 0, *p)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.2)
+        if m is not None and m.command == cmd:
+            return m
+    return None
+
+
+def wait_for(c, type_, predicate=lambda m: True, timeout: float = 10.0):
+    """The first message of ``type_`` satisfying ``predicate`` within ``timeout`` wall seconds (or None)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = c.recv_match(type=type_, blocking=True, timeout=0.2)
+        if m is not None and predicate(m):
+            return m
+    return None
