@@ -20,6 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("url", nargs="?", default="udpin:127.0.0.1:14540",
                    help="pymavlink connection string: udpin:HOST:PORT (default udpin:127.0.0.1:14540, PX4's "
                         "offboard link), udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0,921600")
+    p.add_argument("--sysid", type=int, help="fly this autopilot system id (default: the first one heard)")
     p.add_argument("--controller", default="pid", help="controller name (armor, baseline-rl, rarl, hrp, pid)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--goal", help="goal N,E,D in local NED metres (D negative is up), default 0,0,-5")
@@ -87,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
     if args.takeoff is not None and not 0.5 <= args.takeoff <= 100.0:
         raise ValueError(f"--takeoff {args.takeoff} out of range (0.5..100 m)")
     ctrl = load(args.controller)
-    cfg = DaemonConfig(url=url, controller=args.controller, waypoints=waypoints,
+    if args.sysid is not None and not 1 <= args.sysid <= 255:
+        raise ValueError(f"--sysid {args.sysid} out of range (1..255)")
+    cfg = DaemonConfig(url=url, controller=args.controller, sysid=args.sysid, waypoints=waypoints,
                        acceptance_radius=float(radius) if radius is not None else 1.0,
                        takeoff_alt=args.takeoff, rate_hz=rate, log_dir=Path(args.log_dir) if args.log_dir else None,
                        exit_at_goal=args.exit_at_goal, land_at_end=args.land_at_end,

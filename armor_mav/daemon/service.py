@@ -59,6 +59,7 @@ class Stop(Exception):
 class DaemonConfig:
     url: lk.LinkUrl
     controller: str = "pid"
+    sysid: int | None = None  # the autopilot to fly; None = the first one heard
     waypoints: list[tuple[float, float, float]] = field(default_factory=lambda: [(0.0, 0.0, -5.0)])
     acceptance_radius: float = 1.0  # m, estimated distance that counts as "at the waypoint"
     settle_s: float = 1.0  # s (autopilot time) inside the radius before the waypoint counts
@@ -97,6 +98,9 @@ class Daemon:
         self.log: FlightLog | None = None
         self.phase = DISCOVER
         self.t0 = time.monotonic()
+        self._t0_ns = time.monotonic_ns()
+        self._timesync_sent = -1
+        self.timesync: dict[str, float] = {}
         self.wp = 0
         self.ticks = 0
         self.latencies_us: list[float] = []
@@ -104,6 +108,9 @@ class Daemon:
         self.stop_request: tuple[int, str] | None = None
         self.internal_error: str | None = None
         self.offboard_engaged = False
+        self.offboard_confirmed = False
+        self._requested_mode = ""
+        self._requested_seen = False
         self.mission_done = False
         self._next_tick_ms = -math.inf
         self._pending_lp: Any = None
@@ -164,17 +171,22 @@ class Daemon:
 
     # ================================================================ receive
     def _on_readable(self) -> None:
-        try:
-            msgs = self.link.read()
-        except Exception as e:  # never crash on what arrives
-            self.say(f"read error ignored: {e}")
-            return
-        for m in msgs:
+        msgs: list[Any] = []
+        for _ in range(256):  # one datagram at a time: a tick never waits behind a batch
             try:
-                self._dispatch(m)
-            except Exception as e:  # a bug of ours while handling a message
-                self.internal_error = f"{type(e).__name__}: {e}"
-                self.request_stop(EXIT_ERROR, f"internal error: {self.internal_error}")
+                got = self.link.read(max_packets=1)
+            except Exception as e:  # never crash on what arrives
+                self.say(f"read error ignored: {e}")
+                break
+            if not got:
+                break
+            for m in got:
+                try:
+                    self._dispatch(m)
+                except Exception as e:  # a bug of ours while handling a message
+                    self.internal_error = f"{type(e).__name__}: {e}"
+                    self.request_stop(EXIT_ERROR, f"internal error: {self.internal_error}")
+            msgs.extend(got)
         if self.log:  # after dispatch, so logging never delays a tick
             for m in msgs:
                 if m.get_type() != "BAD_DATA":
@@ -192,7 +204,7 @@ class Daemon:
                 self.log.bad_data(bytes(data) if not isinstance(data, bytes) else data,
                                   str(getattr(m, "reason", "")))
             return
-        if mtype == "HEARTBEAT" and self.tm.sysid is None and self.tm.discover(m):
+        if mtype == "HEARTBEAT" and self.tm.sysid is None and self.tm.discover(m, self.cfg.sysid):
             self._on_discovered(m)
         if not self.tm.from_autopilot(m):
             return
@@ -250,23 +262,33 @@ class Daemon:
         self.tm.on_heartbeat(hb)
         if prev != self.tm.mode:
             self.say(f"mode {prev or '-'} -> {self.tm.mode}{' (armed)' if self.tm.armed else ''}")
+        if self.tm.mode == self._requested_mode:
+            self._requested_seen = True
         offboard = lk.generic_mode(self.tm.kind, "offboard")
-        if self.phase == ACTIVE and self.offboard_engaged and self.tm.mode != offboard:
+        if self.offboard_engaged and self.tm.mode == offboard and self._requested_mode == offboard:
+            self.offboard_confirmed = True
+        if self.offboard_confirmed and self.phase not in (HANDBACK, DONE, YIELDED) and self.tm.mode != offboard:
             # someone else (pilot, GCS, the autopilot's failsafe) took over: stop commanding now
             self.set_phase(YIELDED, f"mode changed to {self.tm.mode}")
             self.statustext(f"ARMOR: yielding, mode is {self.tm.mode}", "warning")
             self.request_stop(EXIT_YIELDED, f"yielded to the pilot (mode {self.tm.mode})")
 
+    def _clock_ns(self) -> int:
+        return time.monotonic_ns() - self._t0_ns
+
     def _on_timesync(self, m: Any) -> None:
+        """Answer the autopilot's TIMESYNC requests; measure the offset from answers to ours."""
         target_ok = getattr(m, "target_system", 0) in (0, self.link.mav.srcSystem) and \
             getattr(m, "target_component", 0) in (0, lk.COMP_ID)
         if m.tc1 == 0 and target_ok:
-            now_ns = time.monotonic_ns() - int(self.t0 * 1e9)
-            try:
-                reply = self.link.mav.timesync_encode(now_ns, m.ts1, m.get_srcSystem(), m.get_srcComponent())
-            except TypeError:  # older dialects without the target fields
-                reply = self.link.mav.timesync_encode(now_ns, m.ts1)
-            self.send(reply)
+            self.send(self.link.mav.timesync_encode(self._clock_ns(), m.ts1, m.get_srcSystem(),
+                                                    m.get_srcComponent()))
+        elif m.tc1 != 0 and m.ts1 == self._timesync_sent:
+            now = self._clock_ns()
+            rtt = now - m.ts1
+            self.timesync = {"rtt_ms": rtt / 1e6, "offset_ms": (m.tc1 - (m.ts1 + now) // 2) / 1e6}
+            if self.log:
+                self.log.write("/armor/timesync", self.timesync)
 
     def _on_truth(self, m: Any) -> None:
         ref = self.tm.reference()
@@ -412,9 +434,13 @@ class Daemon:
 
     # ================================================================ periodic tasks
     async def _heartbeat_loop(self) -> None:
+        """1 Hz: our HEARTBEAT (onboard controller) and, once the autopilot is known, a TIMESYNC request."""
         while True:
             self.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+            if self.tm.sysid is not None:
+                self._timesync_sent = self._clock_ns()
+                self.send(self.link.mav.timesync_encode(0, self._timesync_sent, self.tm.sysid, lk.AUTOPILOT_COMP_ID))
             await asyncio.sleep(1.0)
 
     async def _watchdog_loop(self) -> None:
@@ -473,22 +499,23 @@ class Daemon:
     async def set_mode(self, what: str, confirm_s: float, check_stop: bool = True) -> bool:
         """DO_SET_MODE to the autopilot's mode for ``what``; True once the heartbeat shows it."""
         name = lk.generic_mode(self.tm.kind, what)
+        # once a heartbeat has shown the mode we never ask again: if it changes after that,
+        # someone else changed it, and we do not fight them
+        self._requested_mode, self._requested_seen = name, self.tm.mode == name
         end = time.monotonic() + confirm_s
-        while time.monotonic() < end:
-            if self.tm.mode == name:
-                return True
+        while time.monotonic() < end and not self._requested_seen:
             res = await self.command(mavlink.MAV_CMD_DO_SET_MODE, *lk.set_mode_params(self.tm.kind, name),
                                      check_stop=check_stop)
             t_ack = time.monotonic()
-            while res == mavlink.MAV_RESULT_ACCEPTED and time.monotonic() - t_ack < 1.5:
-                if self.tm.mode == name:
-                    return True
+            while res == mavlink.MAV_RESULT_ACCEPTED and time.monotonic() - t_ack < 1.5 and not self._requested_seen:
                 if check_stop and self.stop_request:
                     raise Stop(*self.stop_request)
                 await asyncio.sleep(0.01)
-            if res not in (None, mavlink.MAV_RESULT_ACCEPTED):
+            if res not in (None, mavlink.MAV_RESULT_ACCEPTED) and not self._requested_seen:
                 await asyncio.sleep(0.2)
-        return self.tm.mode == name
+        if check_stop and self.stop_request:
+            raise Stop(*self.stop_request)
+        return self._requested_seen
 
     def _request_streams(self) -> None:
         us = int(1e6 / self.cfg.rate_hz)
@@ -554,6 +581,8 @@ class Daemon:
         """Leave the vehicle in HOLD (or LAND), streaming hold setpoints until the mode changed."""
         if not self.offboard_engaged or self.phase == YIELDED or self.tm.heartbeat_age() > self.cfg.heartbeat_timeout_s:
             return
+        if self.offboard_confirmed and self.tm.mode != lk.generic_mode(self.tm.kind, "offboard"):
+            return  # someone else already has it
         what = "land" if self.cfg.land_at_end else "hold"
         self.set_phase(HANDBACK, f"to {lk.generic_mode(self.tm.kind, what)}")
         ok = await self.set_mode(what, 3.0, check_stop=False)

@@ -49,9 +49,11 @@ class Telemetry:
         return self.sysid is not None and msg.get_srcSystem() == self.sysid and \
             msg.get_srcComponent() == AUTOPILOT_COMP_ID
 
-    def discover(self, hb: Any) -> bool:
-        """Adopt the first autopilot heartbeat (compid 1, PX4 or ArduPilot); True if adopted now."""
+    def discover(self, hb: Any, want_sysid: int | None = None) -> bool:
+        """Adopt the first autopilot heartbeat (compid 1, PX4 or ArduPilot, of ``want_sysid`` if given)."""
         if self.sysid is not None or hb.get_srcComponent() != AUTOPILOT_COMP_ID:
+            return False
+        if want_sysid is not None and hb.get_srcSystem() != want_sysid:
             return False
         kind = autopilot_kind(hb)
         if kind is None:

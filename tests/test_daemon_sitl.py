@@ -1,0 +1,214 @@
+"""``armor-mav connect`` flying the real ``armor-mav sitl`` over UDP loopback (both real subprocesses)."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+from sitl_support import REPO, Sitl, command, wait_for
+
+from armor_mav import replay
+from armor_mav.flightlog import read_flight
+
+OFFBOARD = 6 << 16
+HOLD = (4 << 16) | (3 << 24)
+POSCTL = 3 << 16
+
+
+class Daemon:
+    """``armor-mav connect`` as a subprocess against a Sitl's API link."""
+
+    def __init__(self, sitl: Sitl, tmp: Path, *args: str, name: str = "connect") -> None:
+        self.out_path, self.log_dir = tmp / f"{name}.out", tmp / f"{name}-logs"
+        cmd = [sys.executable, "-m", "armor_mav.cli", "connect", f"udpin:127.0.0.1:{sitl.api_remote}",
+               "--log-dir", str(self.log_dir), *args]
+        self._out = open(self.out_path, "w")  # noqa: SIM115 - closed in wait()
+        self.proc = subprocess.Popen(cmd, stdout=self._out, stderr=subprocess.STDOUT, cwd=REPO,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def text(self) -> str:
+        return self.out_path.read_text()
+
+    def wait(self, timeout: float) -> int:
+        try:
+            rc = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+            raise AssertionError(f"connect did not finish in {timeout} s:\n{self.text()}") from None
+        finally:
+            self._out.close()
+        return rc
+
+    def mcap(self) -> Path:
+        files = sorted(self.log_dir.glob("*.mcap"))
+        assert len(files) == 1, files
+        return files[0]
+
+
+def _wait_mode(gcs, custom_mode: int, timeout: float) -> bool:
+    return wait_for(gcs, "HEARTBEAT", lambda m: m.get_srcComponent() == 1 and m.custom_mode == custom_mode,
+                    timeout) is not None
+
+
+def _garbage(port: int, stop: threading.Event, sent: list[int]) -> None:
+    """Random bytes, truncated and corrupted MAVLink frames, and valid frames from a stranger."""
+    rng = random.Random(5)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    stranger = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    while not stop.is_set():
+        hb = mav.heartbeat_encode(2, 12, 0, HOLD, 4).pack(mav)
+        lp = mav.local_position_ned_encode(1, 1e30, float("nan"), -5, 0, 0, 0).pack(mav)
+        frames = [bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))),
+                  hb[: rng.randint(1, len(hb) - 1)],  # truncated
+                  bytes([0xFD, 255, 0, 0, 0, 1, 1, 30, 0, 0]) + bytes(255),  # bad length / crc
+                  bytes(b ^ 0x5A if i > 9 else b for i, b in enumerate(lp)),  # corrupted payload
+                  stranger.heartbeat_encode(2, 12, 0, POSCTL, 4).pack(stranger),  # valid, another system
+                  ]
+        for f in frames:
+            s.sendto(f, ("127.0.0.1", port))
+            sent[0] += 1
+        time.sleep(0.005)
+    s.close()
+
+
+def test_pid_flies_to_goal_through_garbage_and_logs(tmp_path):
+    """Lockstep SITL + pid: arrives at the goal while fed garbage; the MCAP reads back and replays."""
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "2")
+    stop, sent = threading.Event(), [0]
+    try:
+        d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--goal", "8,4,-4", "--exit-at-goal")
+        junk = threading.Thread(target=_garbage, args=(sitl.api_remote, stop, sent), daemon=True)
+        deadline = time.monotonic() + 20
+        while "autopilot found" not in d.text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        junk.start()  # from discovery on: a second "autopilot" (system 77) must be ignored
+        rc = d.wait(90)
+    finally:
+        stop.set()
+        sitl.stop()
+    out = d.text()
+    assert rc == 0, out
+    assert "goal reached" in out and "OFFBOARD confirmed by heartbeat" in out
+    assert sent[0] > 100
+    assert "ARMOR: released, vehicle in HOLD" in out
+
+    fd = read_flight(d.mcap())
+    assert fd.complete and fd.error is None
+    for topic in ("/armor/tick", "/armor/state", "/mavlink/rx/HEARTBEAT", "/mavlink/rx/LOCAL_POSITION_NED",
+                  "/mavlink/rx/ATTITUDE", "/mavlink/rx/STATUSTEXT",
+                  "/mavlink/rx/COMMAND_ACK", "/mavlink/tx/SET_POSITION_TARGET_LOCAL_NED", "/mavlink/tx/HEARTBEAT",
+                  "/mavlink/tx/COMMAND_LONG", "/mavlink/rx/BAD_DATA", "/sim/ground_truth", "/foxglove/pose",
+                  "/foxglove/pose_true", "/foxglove/tf", "/foxglove/gps", "/foxglove/log"):
+        assert fd.on(topic), f"no messages on {topic}"
+    assert fd.schemas["/foxglove/pose"] == "foxglove.PoseInFrame"
+    assert fd.schemas["/foxglove/gps"] == "foxglove.LocationFix"
+    meta = fd.metadata["flight"]
+    assert meta["controller"] == "pid" and meta["autopilot"] == "px4" and meta["config"]["takeoff_alt"] == 3.0
+    assert fd.metadata["result"]["bad_packets"] > 0
+    # the stranger (system 77) never became our autopilot
+    assert all(m.data["_src"][0] == 1 for m in fd.on("/mavlink/rx/COMMAND_ACK"))
+    tick = fd.on("/armor/tick")[-1].data
+    assert len(tick["obs"]) == 12 and len(tick["action"]) == 3 and len(tick["setpoint"]) == 3
+
+    fl = replay.load(d.mcap())
+    s = replay.summarize(fl)
+    assert s["final_error_true_m"] < 1.5, s
+    assert s["final_error_est_m"] < 1.0, s
+    assert s["path_length_m"] > 8.0
+    from armor_mav.daemon.controller import load
+
+    r = replay.rerun(fl, load("pid"))
+    assert r["exact"] and r["ticks"] == s["ticks"] > 30
+    png = replay.plot(fl, tmp_path / "flight.png")
+    assert png.stat().st_size > 10_000
+
+
+def test_pilot_takeover_kill9_and_link_loss(tmp_path):
+    """A GCS mode switch makes the daemon yield; kill -9 leaves the SITL in HOLD; a dead SITL is link loss."""
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--seed", "4")
+    gcs = sitl.connect("gcs", source_system=255, source_component=190)
+    try:
+        # 1. the pilot takes over: the daemon stops commanding and exits 4, the vehicle stays in POSCTL
+        d1 = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--goal", "40,0,-6", name="yield")
+        assert _wait_mode(gcs, OFFBOARD, 40), d1.text()
+        ack = command(gcs, mavlink.MAV_CMD_DO_SET_MODE, 1, 3, 0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        assert d1.wait(15) == 4, d1.text()
+        assert "yielding, mode is POSCTL" in d1.text()
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end:  # never switched back
+            hb = wait_for(gcs, "HEARTBEAT", lambda m: m.get_srcComponent() == 1, 1.5)
+            assert hb is not None and hb.custom_mode == POSCTL
+        states = [m.data["phase"] for m in read_flight(d1.mcap()).on("/armor/state")]
+        assert "yielded" in states and "handback" not in states
+
+        # 2. kill -9 in flight: PX4's offboard-loss failsafe puts the vehicle in HOLD
+        d2 = Daemon(sitl, tmp_path, "--controller", "pid", "--goal=-30,0,-6", name="kill")
+        assert _wait_mode(gcs, OFFBOARD, 30), d2.text()
+        time.sleep(0.5)
+        os.kill(d2.proc.pid, signal.SIGKILL)
+        d2.wait(5)
+        assert _wait_mode(gcs, HOLD, 6), "not in HOLD after the daemon died"
+        assert "Failsafe" in sitl.log()
+        # its log, never closed, still reads and replays
+        fd = read_flight(d2.mcap())
+        assert not fd.complete and len(fd.on("/armor/tick")) > 5
+        assert replay.summarize(replay.load(d2.mcap()))["ticks"] > 5
+
+        # 3. the SITL goes away: the daemon reports link loss and exits 3
+        d3 = Daemon(sitl, tmp_path, "--controller", "pid", "--goal", "0,0,-6", name="lost")
+        assert _wait_mode(gcs, OFFBOARD, 30), d3.text()
+        sitl.stop()
+        assert d3.wait(15) == 3, d3.text()
+        assert "link lost" in d3.text()
+    finally:
+        gcs.close()
+        sitl.stop()
+
+
+def test_sigterm_hands_back_in_land(tmp_path):
+    """SIGTERM mid-flight with --land-at-end: the daemon hands the vehicle back in LAND and exits 0."""
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--seed", "5")
+    gcs = sitl.connect("gcs", source_system=255, source_component=190)
+    try:
+        d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--goal", "20,0,-5", "--land-at-end")
+        assert _wait_mode(gcs, OFFBOARD, 40), d.text()
+        d.proc.send_signal(signal.SIGTERM)
+        assert d.wait(10) == 0, d.text()
+        assert _wait_mode(gcs, (4 << 16) | (6 << 24), 3)
+        assert "stopped by SIGTERM" in d.text()
+    finally:
+        gcs.close()
+        sitl.stop()
+
+
+@pytest.mark.parametrize("args, message", [
+    (["connect", "udpin:127.0.0.1:notaport"], "bad connection URL"),
+    (["connect", "carrier-pigeon:home"], "bad connection URL"),
+    (["connect", "--goal", "1,2"], "bad goal"),
+    (["connect", "--mission", "/nonexistent/mission.toml"], "no such mission file"),
+    (["connect", "--controller", "no-such-controller"], "controller"),
+])
+def test_bad_input_is_one_line_error(args, message, capsys):
+    from armor_mav.cli import main
+
+    assert main(args) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and message in lines[0] and lines[0].startswith("armor-mav: error:"), lines
+
+
+def test_bad_url_from_the_shell():
+    p = subprocess.run([sys.executable, "-m", "armor_mav.cli", "connect", "udpout:127.0.0.1"], capture_output=True,
+                       text=True, cwd=REPO, timeout=60)
+    assert p.returncode == 2 and p.stderr.strip().count("\n") == 0 and "HOST:PORT" in p.stderr, p.stderr
