@@ -203,23 +203,23 @@ class AttackState:
 
 
 class RawAttack:
-    """:class:`AttackState` as plain float tuples (the simulator loop's form)."""
+    """:class:`AttackState` as plain float tuples (the simulator loop's form).
 
-    __slots__ = ("gps_pos", "gps_vel", "gyro_att", "gyro_rate", "accel", "mag", "flow", "active", "elapsed",
-                 "remaining")
+    The class attributes are the defaults, so ``RawAttack()`` costs no ``__init__``."""
 
-    def __init__(self) -> None:
-        z = (0.0, 0.0, 0.0)
-        self.gps_pos = self.gps_vel = self.gyro_att = self.gyro_rate = self.accel = z
-        self.mag = 0.0
-        self.flow = (0.0, 0.0)
-        self.active: tuple[str, ...] = ()
-        self.elapsed = self.remaining = 0.0
+    gps_pos = gps_vel = gyro_att = gyro_rate = accel = (0.0, 0.0, 0.0)
+    mag = 0.0
+    flow = (0.0, 0.0)
+    active: tuple[str, ...] = ()
+    elapsed = remaining = 0.0
 
     def to_state(self) -> AttackState:
         return AttackState(np.array(self.gps_pos), np.array(self.gps_vel), np.array(self.gyro_att),
                            np.array(self.gyro_rate), np.array(self.accel), self.mag, np.array(self.flow),
                            self.active, self.elapsed, self.remaining)
+
+
+_DRIFT, _RAMP, _STAIR, _GYRO, _ACCEL, _MAG, _FLOW = range(7)  # evaluate_fast's pattern codes
 
 
 def _add_at(v: tuple[float, float, float], i: int, x: float) -> tuple[float, float, float]:
@@ -275,40 +275,69 @@ class AttackSchedule:
 
     def evaluate_fast(self, t: float) -> RawAttack | None:
         """:meth:`evaluate` as plain floats; None while no attack is active."""
-        active = [s for s in self.specs if s.start <= t < s.start + s.duration]
-        if not active:
-            return None
-        st = RawAttack()
-        st.active = tuple(sorted({s.sensor for s in active}, key=SENSORS.index))
-        st.elapsed = t - min(s.start for s in active)
-        st.remaining = max(s.end for s in active) - t
-        for s in active:
-            tau = t - s.start
-            sensor = s.sensor
-            if sensor == "gps":
-                dx, dy, dz = s.direction
-                n = math.sqrt(dx * dx + dy * dy + dz * dz)
-                ux, uy, uz = dx / n, dy / n, dz / n
-                b = bias_value(s, tau)
+        st = None
+        names: list[str] = []
+        first = last = 0.0
+        for start, end, sensor, code, s, k in self._compiled():
+            if not start <= t < end:
+                continue
+            if st is None:
+                st, first, last = RawAttack(), start, end
+            else:
+                first, last = min(first, start), max(last, end)
+            if not names or names[-1] != sensor:
+                names.append(sensor)
+            tau = t - start
+            if code <= _STAIR:  # GPS offset along the unit direction k
+                if code == _STAIR:
+                    b = min(s.step * (1 + math.floor(tau / s.period)), s.magnitude)
+                else:
+                    b = min(s.rate * tau, s.magnitude)
+                ux, uy, uz = k
                 gx, gy, gz = st.gps_pos
                 st.gps_pos = (gx + b * ux, gy + b * uy, gz + b * uz)
-                if s.pattern in ("drift", "ramp") and b < s.magnitude:
+                if code != _STAIR and b < s.magnitude:
                     vx, vy, vz = st.gps_vel
                     st.gps_vel = (vx + s.rate * ux, vy + s.rate * uy, vz + s.rate * uz)
-            elif sensor == "gyro":
-                i = GYRO_AXES.index(s.axis)
-                w = 2 * math.pi * s.frequency
-                a = math.radians(s.magnitude)
+            elif code == _GYRO:
+                i, w, a = k
                 st.gyro_att = _add_at(st.gyro_att, i, a * math.sin(w * tau))
                 st.gyro_rate = _add_at(st.gyro_rate, i, a * w * math.cos(w * tau))
-            elif sensor == "accel":
-                st.accel = _add_at(st.accel, ACCEL_AXES.index(s.axis), bias_value(s, tau))
-            elif sensor == "mag":
+            elif code == _ACCEL:
+                i, w, a = k
+                st.accel = _add_at(st.accel, i, a * math.sin(w * tau))
+            elif code == _MAG:
                 st.mag += math.radians(self._random(s, tau))
-            elif sensor == "flow":
+            else:
                 fx, fy = self._random_pair(s, int(tau // s.hold))
                 st.flow = (st.flow[0] + fx, st.flow[1] + fy)
+        if st is not None:
+            st.active = tuple(names)
+            st.elapsed = t - first
+            st.remaining = last - t
         return st
+
+    def _compiled(self) -> list[tuple]:
+        """Per-spec constants for :meth:`evaluate_fast`, ordered by sensor (rebuilt when ``specs`` changes)."""
+        key = tuple(map(id, self.specs))
+        if getattr(self, "_plan_key", None) != key:
+            plan = []
+            for s in self.specs:
+                if s.sensor == "gps":
+                    dx, dy, dz = s.direction
+                    n = math.sqrt(dx * dx + dy * dy + dz * dz)
+                    code = {"drift": _DRIFT, "ramp": _RAMP, "stair": _STAIR}[s.pattern]
+                    k = (dx / n, dy / n, dz / n)
+                elif s.sensor == "gyro":
+                    code, k = _GYRO, (GYRO_AXES.index(s.axis), 2 * math.pi * s.frequency, math.radians(s.magnitude))
+                elif s.sensor == "accel":
+                    code, k = _ACCEL, (ACCEL_AXES.index(s.axis), 2 * math.pi * s.frequency, s.magnitude)
+                else:
+                    code, k = (_MAG if s.sensor == "mag" else _FLOW), None
+                plan.append((s.start, s.start + s.duration, s.sensor, code, s, k))
+            plan.sort(key=lambda e: SENSORS.index(e[2]))  # stable: same-sensor specs keep their order
+            self._plan, self._plan_key = plan, key  # the plan holds the specs, so their ids stay unique
+        return self._plan
 
     def _random(self, s: AttackSpec, tau: float) -> float:
         return self._random_pair(s, int(tau // s.hold))[0]

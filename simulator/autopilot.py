@@ -18,7 +18,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from simulator.airframe import GRAVITY, Airframe
+from simulator.airframe import GRAVITY, Airframe, ControlGains
 from simulator.estimator import EstimatedState
 from simulator.rotations import Mat9, as_matrix, mat9, mat9_from_euler, wrap_angle
 
@@ -93,6 +93,9 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else (hi if x > hi else x)
 
 
+_OFFBOARD, _TAKEOFF = Mode.OFFBOARD, Mode.TAKEOFF  # (module constants: enum attribute lookups are slow)
+
+
 class _EstimateFloats:
     """An :class:`EstimatedState` in the float form ``update_fast`` reads."""
 
@@ -113,6 +116,7 @@ class _EstimateFloats:
 class Autopilot:
     def __init__(self, airframe: Airframe, physics_hz: float, outer_hz: float = 60.0,
                  params: AutopilotParams | None = None) -> None:
+        self._c: tuple | None = None
         self.af = airframe
         self.g = airframe.control
         self.dt = 1.0 / physics_hz
@@ -120,7 +124,6 @@ class Autopilot:
         self.params = params or AutopilotParams()
         self._mix_inv = None
         self.events: deque[str] = deque(maxlen=64)
-        self._consts_for: tuple = (None, None)
         self._build_mixer()
         self.reset()
 
@@ -155,19 +158,35 @@ class Autopilot:
         af = self.af
         mix = np.vstack([np.ones(4), -af.motor_xy[:, 1], af.motor_xy[:, 0], -af.motor_dir * af.km / af.kf])
         self._mix_inv = np.linalg.inv(mix)
+        self._c = None
+
+    @property
+    def af(self) -> Airframe:
+        return self._af
+
+    @af.setter
+    def af(self, airframe: Airframe) -> None:
+        self._af, self._c = airframe, None
+
+    @property
+    def g(self) -> ControlGains:
+        """The cascaded PID gains (the airframe's unless replaced)."""
+        return self._g
+
+    @g.setter
+    def g(self, gains: ControlGains) -> None:
+        self._g, self._c = gains, None
 
     def _consts(self) -> tuple:
-        """Gains and airframe numbers as floats (rebuilt if ``g`` or ``af`` is replaced)."""
-        if self._consts_for[0] is not self.g or self._consts_for[1] is not self.af:
-            g, af = self.g, self.af
-            self._c = (
-                tuple(float(x) for x in g.att_p), tuple(float(x) for x in g.max_rate),
-                tuple(float(x) for x in g.rate_p), tuple(float(x) for x in g.rate_i),
-                tuple(float(x) for x in g.rate_d), tuple(float(x) for x in af.inertia),
-                tuple(tuple(float(x) for x in row) for row in self._mix_inv),
-                0.02 * af.max_motor_thrust, af.max_motor_thrust, float(af.kf),
-            )
-            self._consts_for = (g, af)
+        """Inner-loop gains and airframe numbers as floats (rebuilt when ``g`` or ``af`` is replaced)."""
+        g, af = self._g, self._af
+        self._c = (
+            tuple(float(x) for x in g.att_p), tuple(float(x) for x in g.max_rate),
+            tuple(float(x) for x in g.rate_p), tuple(float(x) for x in g.rate_i),
+            tuple(float(x) for x in g.rate_d), tuple(float(x) for x in af.inertia),
+            tuple(tuple(float(x) for x in row) for row in self._mix_inv),
+            0.02 * af.max_motor_thrust, af.max_motor_thrust, float(af.kf),
+        )
         return self._c
 
     @property
@@ -257,11 +276,10 @@ class Autopilot:
         """:meth:`update` on an estimate in float form: an object with ``out_pos``, ``out_vel``,
         ``out_rot`` (row-major 9-tuple), ``out_euler``, ``out_rates`` and ``publish()`` giving
         the :class:`EstimatedState` (needed only when the mode changes)."""
-        self.time += self.dt
+        now = self.time = self.time + self.dt
         self._cmd_array = None
-        p = self.params
         mode = self.mode
-        if mode == Mode.OFFBOARD and self.time - self.last_setpoint_time > p.offboard_loss_timeout:
+        if mode == _OFFBOARD and now - self.last_setpoint_time > self.params.offboard_loss_timeout:
             self.events.append("Failsafe: offboard signal lost, switching to Hold")
             self.set_mode(Mode.HOLD, e.publish())
             mode = self.mode
@@ -270,14 +288,15 @@ class Autopilot:
             self._vel_int = _ZERO3
             self._rate_int = _ZERO3
             return self._cmd
-        if self.landed and mode != Mode.TAKEOFF and mode != Mode.OFFBOARD:
+        if self.landed and mode != _TAKEOFF and mode != _OFFBOARD:
             if mode == Mode.LAND:
                 self._land_detect(e.out_vel[2], self.dt)
             self._idle()
             return self._cmd
-        if self._tick % self.outer_every == 0:
+        tick = self._tick
+        if tick % self.outer_every == 0:
             self._outer(e, self.dt * self.outer_every)
-        self._tick += 1
+        self._tick = tick + 1
         return self._inner(e)
 
     def _idle(self) -> None:
@@ -293,7 +312,7 @@ class Autopilot:
         vel_ff, acc_ff, yaw_sp = _ZERO3, _ZERO3, self.hold_yaw
         self._rates_sp_direct = None
         mode = self.mode
-        if mode == Mode.TAKEOFF:
+        if mode == _TAKEOFF:
             hx, hy, hz = pos_sp
             self._tko_z = max(hz, self._tko_z - p.takeoff_speed * dt)
             pos_sp = (hx, hy, self._tko_z)
@@ -314,7 +333,7 @@ class Autopilot:
                 pos_sp = (hx, hy, z)
             if math.hypot(ex - hx, ey - hy) < 1.0:
                 self.set_mode(Mode.LAND, e.publish())
-        elif mode == Mode.OFFBOARD and self.target is not None:
+        elif mode == _OFFBOARD and self.target is not None:
             t = self.target
             if isinstance(t, AttitudeTarget):
                 self._attitude_target(t)
@@ -406,7 +425,7 @@ class Autopilot:
             self.mode = Mode.HOLD
 
     def _inner(self, e) -> tuple[float, float, float, float]:
-        att_p, max_rate, rate_p, rate_i, rate_d, inertia, mix_inv, t_lo, t_hi, kf = self._consts()
+        att_p, (mx, my, mz), rate_p, rate_i, rate_d, inertia, mix_inv, t_lo, t_hi, kf = self._c or self._consts()
         dt = self.dt
         if self._rates_sp_direct is not None:
             sx, sy, sz = self._rates_sp_direct
@@ -418,12 +437,17 @@ class Autopilot:
             e02 = (a00 * b02 + a10 * b12 + a20 * b22) - (b00 * a02 + b10 * a12 + b20 * a22)
             e10 = (a01 * b00 + a11 * b10 + a21 * b20) - (b01 * a00 + b11 * a10 + b21 * a20)
             sx, sy, sz = -att_p[0] * (0.5 * e21), -att_p[1] * (0.5 * e02), -att_p[2] * (0.5 * e10)
-        mx, my, mz = max_rate
-        sx, sy, sz = _clip(sx, -mx, mx), _clip(sy, -my, my), _clip(sz, -mz, mz)
+        # rate setpoint limits (clip; a NaN passes as with np.clip)
+        sx = -mx if sx < -mx else (mx if sx > mx else sx)
+        sy = -my if sy < -my else (my if sy > my else sy)
+        sz = -mz if sz < -mz else (mz if sz > mz else sz)
         wx, wy, wz = e.out_rates
         rx, ry, rz = sx - wx, sy - wy, sz - wz
         ix, iy, iz = self._rate_int
-        ix, iy, iz = _clip(ix + rx * dt, -0.3, 0.3), _clip(iy + ry * dt, -0.3, 0.3), _clip(iz + rz * dt, -0.3, 0.3)
+        ix, iy, iz = ix + rx * dt, iy + ry * dt, iz + rz * dt
+        ix = -0.3 if ix < -0.3 else (0.3 if ix > 0.3 else ix)
+        iy = -0.3 if iy < -0.3 else (0.3 if iy > 0.3 else iy)
+        iz = -0.3 if iz < -0.3 else (0.3 if iz > 0.3 else iz)
         self._rate_int = (ix, iy, iz)
         px, py, pz = self._prev_rate_err
         self._prev_rate_err = (rx, ry, rz)
@@ -431,9 +455,16 @@ class Autopilot:
         ty = inertia[1] * (rate_p[1] * ry + rate_i[1] * iy + rate_d[1] * ((ry - py) / dt))
         tz = inertia[2] * (rate_p[2] * rz + rate_i[2] * iz + rate_d[2] * ((rz - pz) / dt))
         thrust = self._thrust
-        cmd = []
-        for m0, m1, m2, m3 in mix_inv:
-            f = _clip(m0 * thrust + m1 * tx + m2 * ty + m3 * tz, t_lo, t_hi)
-            cmd.append(math.sqrt(f / kf))
-        self._cmd = (cmd[0], cmd[1], cmd[2], cmd[3])
-        return self._cmd
+        (m00, m01, m02, m03), (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = mix_inv
+        f1 = m00 * thrust + m01 * tx + m02 * ty + m03 * tz
+        f2 = m10 * thrust + m11 * tx + m12 * ty + m13 * tz
+        f3 = m20 * thrust + m21 * tx + m22 * ty + m23 * tz
+        f4 = m30 * thrust + m31 * tx + m32 * ty + m33 * tz
+        # motor thrust limits, then rotor speed from thrust = kf w^2
+        f1 = t_lo if f1 < t_lo else (t_hi if f1 > t_hi else f1)
+        f2 = t_lo if f2 < t_lo else (t_hi if f2 > t_hi else f2)
+        f3 = t_lo if f3 < t_lo else (t_hi if f3 > t_hi else f3)
+        f4 = t_lo if f4 < t_lo else (t_hi if f4 > t_hi else f4)
+        sqrt = math.sqrt
+        cmd = self._cmd = (sqrt(f1 / kf), sqrt(f2 / kf), sqrt(f3 / kf), sqrt(f4 / kf))
+        return cmd

@@ -8,6 +8,8 @@ height source, as EKF2 by default) and optical flow (horizontal velocity).
 
 It fuses whatever sensors it is given: attacked readings drag the estimate, a sudden
 GPS jump beyond the gate is rejected (until the reset timeout), a slow drift passes.
+GPS, barometer, magnetometer and flow fields are read only on steps flagged ``new_*``
+(``Simulation.step`` relies on this to skip evaluating their attacks in between).
 """
 
 from __future__ import annotations
@@ -63,15 +65,15 @@ class Estimator:
 
     def reset(self, pos: np.ndarray, yaw: float, vel: np.ndarray | None = None) -> None:
         self._r: Mat9 = mat9_from_euler(0.0, 0.0, yaw)  # internal, un-spoofed by the attitude channel
-        self._p = [float(x) for x in np.asarray(pos, dtype=float)]
-        self._v = [0.0, 0.0, 0.0] if vel is None else [float(x) for x in np.asarray(vel, dtype=float)]
+        self._p: Vec3 = tuple(float(x) for x in np.asarray(pos, dtype=float))
+        self._v: Vec3 = (0.0, 0.0, 0.0) if vel is None else tuple(float(x) for x in np.asarray(vel, dtype=float))
         self._lin_acc: Vec3 = (0.0, 0.0, 0.0)
         self._last_gps_vel: Vec3 | None = None
         self._rejected_since: float | None = None
         self._t = 0.0
         # outputs of the last update (plain floats)
-        self.out_pos: Vec3 = tuple(self._p)
-        self.out_vel: Vec3 = tuple(self._v)
+        self.out_pos: Vec3 = self._p
+        self.out_vel: Vec3 = self._v
         self.out_rot: Mat9 = self._r
         self.out_euler: Vec3 = (0.0, 0.0, yaw)
         self.out_rates: Vec3 = (0.0, 0.0, 0.0)
@@ -86,7 +88,7 @@ class Estimator:
 
     @pos.setter
     def pos(self, v) -> None:
-        self._p = [float(x) for x in np.asarray(v, dtype=float)]
+        self._p = tuple(float(x) for x in np.asarray(v, dtype=float))
 
     @property
     def vel(self) -> np.ndarray:
@@ -94,7 +96,7 @@ class Estimator:
 
     @vel.setter
     def vel(self, v) -> None:
-        self._v = [float(x) for x in np.asarray(v, dtype=float)]
+        self._v = tuple(float(x) for x in np.asarray(v, dtype=float))
 
     def publish(self) -> EstimatedState:
         """Write the last update's outputs into ``state`` (new arrays) and return it."""
@@ -145,16 +147,17 @@ class Estimator:
             rot = mat9_from_euler(roll, pitch, yaw)
         # --- translation: dead reckoning on the (possibly spoofed) attitude ---
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot
-        p, v = self._p, self._v
-        v[0] += (r00 * ax + r01 * ay + r02 * az) * dt
-        v[1] += (r10 * ax + r11 * ay + r12 * az) * dt
-        v[2] += (r20 * ax + r21 * ay + r22 * az + GRAVITY) * dt
-        p[0] += v[0] * dt
-        p[1] += v[1] * dt
-        p[2] += v[2] * dt
+        px, py, pz = self._p
+        vx, vy, vz = self._v
+        vx += (r00 * ax + r01 * ay + r02 * az) * dt
+        vy += (r10 * ax + r11 * ay + r12 * az) * dt
+        vz += (r20 * ax + r21 * ay + r22 * az + GRAVITY) * dt
+        px += vx * dt
+        py += vy * dt
+        pz += vz * dt
         if r.new_gps:
             gp, gv = r.gps_pos, r.gps_vel
-            ix, iy, iz = gp[0] - p[0], gp[1] - p[1], gp[2] - p[2]
+            ix, iy, iz = gp[0] - px, gp[1] - py, gp[2] - pz
             h = math.hypot(ix, iy)
             self.gps_innovation = h
             if h > c.gps_gate:
@@ -162,20 +165,20 @@ class Estimator:
                     self._rejected_since = self._t
                 self.gps_rejected = True
                 if self._t - self._rejected_since >= c.gps_reset_timeout:
-                    p[0], p[1] = gp[0], gp[1]
-                    v[0], v[1] = gv[0], gv[1]
+                    px, py = gp[0], gp[1]
+                    vx, vy = gv[0], gv[1]
                     self._rejected_since = None
                     self.gps_rejected = False
             else:
                 self._rejected_since = None
                 self.gps_rejected = False
                 kp, kv, kg, kz = c.gps_pos_gain, c.gps_vel_from_pos, c.gps_vel_gain, c.gps_z_gain
-                p[0] += kp * ix
-                p[1] += kp * iy
-                v[0] += kv * ix + kg * (gv[0] - v[0])
-                v[1] += kv * iy + kg * (gv[1] - v[1])
-                p[2] += kz * iz
-                v[2] += kz * (gv[2] - v[2])
+                px += kp * ix
+                py += kp * iy
+                vx += kv * ix + kg * (gv[0] - vx)
+                vy += kv * iy + kg * (gv[1] - vy)
+                pz += kz * iz
+                vz += kz * (gv[2] - vz)
             last = self._last_gps_vel
             if last is not None:
                 la = self._lin_acc
@@ -183,17 +186,17 @@ class Estimator:
                                       for i in range(3))
             self._last_gps_vel = gv
         if r.new_baro:
-            dz = -r.baro_alt - p[2]
-            p[2] += c.baro_gain * dz
-            v[2] += c.baro_vel_gain * dz
+            dz = -r.baro_alt - pz
+            pz += c.baro_gain * dz
+            vz += c.baro_vel_gain * dz
         if r.new_flow:
             cyaw, syaw = math.cos(yaw), math.sin(yaw)
             fx, fy = r.flow_vel
             g = c.flow_gain
-            v[0] += g * (cyaw * fx - syaw * fy - v[0])
-            v[1] += g * (syaw * fx + cyaw * fy - v[1])
-        self.out_pos = (p[0], p[1], p[2])
-        self.out_vel = (v[0], v[1], v[2])
+            vx += g * (cyaw * fx - syaw * fy - vx)
+            vy += g * (syaw * fx + cyaw * fy - vy)
+        self._p = self.out_pos = (px, py, pz)
+        self._v = self.out_vel = (vx, vy, vz)
         self.out_rot = rot
         self.out_euler = (roll, pitch, yaw)
         q0, q1, q2 = r.rate_offset

@@ -21,6 +21,8 @@ import pybullet as p
 from simulator.airframe import GRAVITY, Airframe
 from simulator.rotations import ENU_TO_NED, FLU_TO_FRD, Mat9, Vec3, matrix_from_euler, quaternion_from_matrix
 
+_WORLD = p.WORLD_FRAME  # (pybullet's positional client-id arguments are the cheapest to pass)
+
 
 @dataclass
 class TrueState:
@@ -83,6 +85,7 @@ class QuadPhysics:
         self._mix_rows = tuple(tuple(float(v) for v in row) for row in mix[1:])
         self._rotor = [0.0, 0.0, 0.0, 0.0]
         self._alpha = min(1.0, dt / airframe.motor_time_constant)
+        self._top, self._kf = float(airframe.max_rotor_speed), float(airframe.kf)
         self._drag = (float(airframe.drag_xy), float(airframe.drag_xy), float(airframe.drag_z))
         self._near_ground = self.rest_height + 0.05
         self._was_on_ground = True
@@ -153,16 +156,19 @@ class QuadPhysics:
 
     def step_fast(self, w1: float, w2: float, w3: float, w4: float) -> None:
         """:meth:`step` without building the numpy state."""
-        af = self.airframe
-        top, a, kf = af.max_rotor_speed, self._alpha, af.kf
-        r = self._rotor
-        thrusts = []
-        for i, cmd in enumerate((w1, w2, w3, w4)):
-            cmd = 0.0 if cmd < 0.0 else (top if cmd > top else cmd)  # NaN passes, as np.clip
-            wi = r[i] + a * (cmd - r[i])
-            r[i] = wi
-            thrusts.append(kf * wi * wi)
-        t1, t2, t3, t4 = thrusts
+        top, a, kf = self._top, self._alpha, self._kf
+        # clip to [0, max] (a NaN passes, as with np.clip), then the first-order motor lag
+        w1 = 0.0 if w1 < 0.0 else (top if w1 > top else w1)
+        w2 = 0.0 if w2 < 0.0 else (top if w2 > top else w2)
+        w3 = 0.0 if w3 < 0.0 else (top if w3 > top else w3)
+        w4 = 0.0 if w4 < 0.0 else (top if w4 > top else w4)
+        o1, o2, o3, o4 = self._rotor
+        o1 += a * (w1 - o1)
+        o2 += a * (w2 - o2)
+        o3 += a * (w3 - o3)
+        o4 += a * (w4 - o4)
+        self._rotor = [o1, o2, o3, o4]
+        t1, t2, t3, t4 = kf * o1 * o1, kf * o2 * o2, kf * o3 * o3, kf * o4 * o4
         (m10, m11, m12, m13), (m20, m21, m22, m23), (m30, m31, m32, m33) = self._mix_rows
         tx = m10 * t1 + m11 * t2 + m12 * t3 + m13 * t4
         ty = m20 * t1 + m21 * t2 + m22 * t3 + m23 * t4
@@ -179,15 +185,15 @@ class QuadPhysics:
         torque = (r10 * tx + r11 * ty + r12 * tz, r00 * tx + r01 * ty + r02 * tz, -(r20 * tx + r21 * ty + r22 * tz))
         c, body = self.client, self.body
         px, py, pz = self.pos
-        p.applyExternalForce(body, -1, force, (py, px, -pz), p.WORLD_FRAME, physicsClientId=c)
-        p.applyExternalTorque(body, -1, torque, p.WORLD_FRAME, physicsClientId=c)
-        p.stepSimulation(physicsClientId=c)
+        p.applyExternalForce(body, -1, force, (py, px, -pz), _WORLD, c)
+        p.applyExternalTorque(body, -1, torque, _WORLD, c)
+        p.stepSimulation(c)
         self._read(self.vel)
 
     def _read(self, prev_vel: Vec3) -> None:
         c = self.client
-        pos_enu, quat = p.getBasePositionAndOrientation(self.body, physicsClientId=c)
-        vel_enu, om = p.getBaseVelocity(self.body, physicsClientId=c)
+        pos_enu, quat = p.getBasePositionAndOrientation(self.body, c)
+        vel_enu, om = p.getBaseVelocity(self.body, c)
         a, b, cc, d, e, f, g, h, i = p.getMatrixFromQuaternion(quat)
         # ENU_TO_NED @ R_enu @ FLU_TO_FRD: swap rows 0/1, negate row 2, negate columns 1/2
         rot: Mat9 = (d, -e, -f, a, -b, -cc, -g, h, i)

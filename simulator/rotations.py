@@ -89,7 +89,10 @@ def mat9_from_euler(roll: float, pitch: float, yaw: float) -> Mat9:
 
 def euler_from_mat9(r: Mat9) -> Vec3:
     """Roll, pitch, yaw (ZYX, rad) of a row-major body->NED matrix."""
-    return (math.atan2(r[7], r[8]), -math.asin(max(-1.0, min(1.0, r[6]))), math.atan2(r[3], r[0]))
+    s = r[6]
+    s = s if s < 1.0 else 1.0  # max(-1, min(1, s)) as euler_from_matrix, NaN included
+    s = s if s > -1.0 else -1.0
+    return (math.atan2(r[7], r[8]), -math.asin(s), math.atan2(r[3], r[0]))
 
 
 def mat9_step(r: Mat9, wx: float, wy: float, wz: float, dt: float) -> Mat9:

@@ -79,8 +79,10 @@ class RawReadings:
 
     def copy(self) -> RawReadings:
         c = RawReadings.__new__(RawReadings)
-        for k in RawReadings.__slots__:
-            setattr(c, k, getattr(self, k))
+        c.gyro, c.accel, c.gps_pos, c.gps_vel = self.gyro, self.accel, self.gps_pos, self.gps_vel
+        c.mag_heading, c.baro_alt, c.flow_vel = self.mag_heading, self.baro_alt, self.flow_vel
+        c.attitude_offset, c.rate_offset = self.attitude_offset, self.rate_offset
+        c.new_gps, c.new_baro, c.new_mag, c.new_flow = self.new_gps, self.new_baro, self.new_mag, self.new_flow
         return c
 
     @classmethod

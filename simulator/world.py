@@ -130,27 +130,41 @@ class Simulation:
         return self.time
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` physics steps."""
+        """Advance ``n`` physics steps.
+
+        GPS, magnetometer and flow biases matter to the estimator only on steps with a new
+        sample of that sensor (it reads those fields nowhere else), so unless a gyroscope
+        or accelerometer attack is scheduled the schedule is evaluated only on such steps
+        and on the last one, whose readings and attack state are the ones kept.
+        """
         phys, sensors, schedule = self.physics, self.sensors, self.schedule
         ap, est, clean_est, ctrl = self.autopilot, self.estimator, self._clean_estimator, self._control_est
-        dt = self.dt
+        dt, t = self.dt, self.time
+        on_arming = schedule.reference == "arming"
+        every_step = any(s.sensor == "gyro" or s.sensor == "accel" for s in schedule.specs)
         raw_attack: RawAttack | None = None
         attacked = sensors.raw
-        for _ in range(n):
+        last = n - 1
+        for i in range(n):
             clean = sensors.sample_fast(phys.pos, phys.vel, phys.acc, phys.rot, phys.rates, phys.on_ground)
-            raw_attack = None
-            if schedule.specs:
-                ta = self.attack_time()
+            attacked, raw_attack = clean, None
+            if schedule.specs and (every_step or i == last or clean.new_gps or clean.new_mag or clean.new_flow):
+                if on_arming:  # the schedule's clock, as attack_time()
+                    ta = None if ap.arm_time is None else ap.time - ap.arm_time
+                else:
+                    ta = t
                 if ta is not None:
                     raw_attack = schedule.evaluate_fast(ta)
-            attacked = apply_attack_fast(clean, raw_attack)
+                    if raw_attack is not None:
+                        attacked = apply_attack_fast(clean, raw_attack)
             est.update_fast(attacked)
             if clean_est is not None:
                 clean_est.update_fast(clean)
             w1, w2, w3, w4 = ap.update_fast(ctrl)
             phys.step_fast(w1, w2, w3, w4)
-            self.time += dt
-            self.steps += 1
+            t += dt
+        self.time = t
+        self.steps += n
         if n > 0:
             self._raw_attack, self._attack_state = raw_attack, None
             self._raw_readings, self._readings = attacked, None
