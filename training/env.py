@@ -80,7 +80,14 @@ class GoalReachEnv(gym.Env):
                  episode_s: float = 80.0, attack_start: tuple[float, float] = (2.0, 10.0),
                  max_attack_s: float | None = None, goal_distance: tuple[float, float] = (5.0, 20.0),
                  reward: RewardConfig | None = None, bounds: Bounds | None = None,
-                 families: tuple[str, ...] | None = None, p_no_attack: float | None = None) -> None:
+                 families: tuple[str, ...] | None = None, p_no_attack: float | None = None,
+                 setpoint_base: str = "telemetry") -> None:
+        if setpoint_base not in ("telemetry", "control"):
+            raise ValueError(f"setpoint_base must be 'telemetry' or 'control', got {setpoint_base!r}")
+        # "telemetry": setpoint = reported (possibly spoofed) estimate + offset, as a companion computer does;
+        # "control": offset from the estimate the autopilot flies on, as in gym-pybullet-drones' PID action
+        # (differs only with injection="observation", the paper's setting).
+        self.setpoint_base = setpoint_base
         self.attack = parse_attack(attack)
         self.families = tuple(families or FAMILIES)
         self.p_no_attack = 1.0 / (len(self.families) + 1) if p_no_attack is None else p_no_attack
@@ -168,7 +175,8 @@ class GoalReachEnv(gym.Env):
     def step(self, action):
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         sim = self.sim
-        sp = oc.setpoint_from_action(sim.estimate.pos, a)
+        base = sim.control_estimate if self.setpoint_base == "control" else sim.estimate
+        sp = oc.setpoint_from_action(base.pos, a)
         sim.autopilot.set_target(PositionTarget(pos=sp, yaw=0.0))
         sim.step(self.physics_per_step)
         self.steps += 1

@@ -1,0 +1,200 @@
+"""The controller registry: what flies the vehicle, given O_t each control step.
+
+    ctl = load_controller("armor")
+    ctl.reset()                      # at the start of every flight
+    action, info = ctl.act(obs)      # obs: float32[12] O_t; action in [-1, 1]^3
+
+Names: ``armor`` (student LSTM + policy), ``armor-teacher`` (needs ``act(obs, privileged=X_t)``),
+``baseline-rl``, ``rarl``, ``hrp``, ``pid`` (the autopilot heading straight for the goal),
+``armor-zs-gps``, ``armor-zs-gyro``. Learned controllers load their weights from
+``armor_mav/weights/NAME.pt`` (see :mod:`armor_mav.models`).
+
+Memory: the ARMOR student is a stateful LSTM carried across the whole flight (its state is the
+history), fed O_t and O_t - O_{t-1}; ``history`` still keeps the last ``HISTORY_LEN`` observations
+for logging and replay.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from armor_mav import models
+from armor_mav import observation as oc
+
+NAMES = ("armor", "armor-teacher", "baseline-rl", "rarl", "hrp", "pid", "armor-zs-gps", "armor-zs-gyro")
+_WEIGHT_FILE = {"armor": "armor", "armor-teacher": "armor", "baseline-rl": "baseline-rl", "rarl": "rarl",
+                "hrp": "hrp", "armor-zs-gps": "armor-zs-gps", "armor-zs-gyro": "armor-zs-gyro"}
+
+
+class Controller:
+    """Base class: keeps the observation history; subclasses implement :meth:`_act`."""
+
+    name = "controller"
+    needs_privileged = False
+
+    def __init__(self) -> None:
+        self.history: deque[np.ndarray] = deque(maxlen=oc.HISTORY_LEN)
+
+    def reset(self) -> None:
+        self.history.clear()
+
+    def act(self, obs: np.ndarray, privileged: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape != (oc.OBS_DIM,):
+            raise ValueError(f"observation must have shape ({oc.OBS_DIM},), got {obs.shape}")
+        if not np.all(np.isfinite(obs)):
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+        self.history.append(obs)
+        with torch.no_grad():
+            a, info = self._act(obs, privileged)
+        return np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0), info
+
+    def _act(self, obs: np.ndarray, privileged: np.ndarray | None) -> tuple[np.ndarray, dict]:
+        raise NotImplementedError
+
+
+class PidController(Controller):
+    """The plain autopilot: a position setpoint straight towards the goal."""
+
+    name = "pid"
+
+    def _act(self, obs, privileged):
+        return oc.action_towards(obs), {}
+
+
+class ObsPolicyController(Controller):
+    """A PPO policy on scaled O_t (baseline-RL, RARL)."""
+
+    def __init__(self, policy: models.Policy, name: str) -> None:
+        super().__init__()
+        self.policy, self.name = policy, name
+
+    def _act(self, obs, privileged):
+        return self.policy(models.scale_obs(models.as_tensor(obs)))[None].numpy()[0], {}
+
+
+class TeacherController(Controller):
+    """Stage I teacher encoder + policy; needs the simulator's privileged X_t."""
+
+    name = "armor-teacher"
+    needs_privileged = True
+
+    def __init__(self, teacher: models.TeacherVAE, policy: models.Policy) -> None:
+        super().__init__()
+        self.teacher, self.policy = teacher, policy
+
+    def _act(self, obs, privileged):
+        if privileged is None:
+            raise ValueError("armor-teacher needs the privileged vector X_t: act(obs, privileged=...)")
+        s = models.scale_state(models.as_tensor(obs), models.as_tensor(privileged))
+        mu, logvar = self.teacher.encode(s)
+        probs = torch.sigmoid(self.teacher.attack(mu))
+        a = self.policy(self.teacher.features(mu, logvar))
+        return a.numpy(), {"mu": mu.numpy(), "sigma": torch.exp(0.5 * logvar).numpy(),
+                           "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.numpy().tolist()))}
+
+
+class StudentState:
+    """The student's recurrent state over one flight: LSTM (h, c) and the previous O_t."""
+
+    def __init__(self, student: models.StudentLSTM) -> None:
+        self.student = student
+        self.reset()
+
+    def reset(self) -> None:
+        self.state: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.prev: torch.Tensor | None = None
+
+    def step(self, obs: torch.Tensor) -> dict:
+        """Advance one control step with raw O_t [12]; returns the heads for this step."""
+        prev = obs if self.prev is None else self.prev
+        x = self.student.step_input(obs, prev)[None, None]
+        out, self.state = self.student(x, self.state)
+        self.prev = obs
+        return {k: v[0, 0] for k, v in out.items()}
+
+
+class ArmorController(Controller):
+    """Deployed ARMOR: the LSTM student's latent (mu, sigma) into the stage I policy."""
+
+    def __init__(self, student: models.StudentLSTM, policy: models.Policy, name: str = "armor") -> None:
+        super().__init__()
+        self.name = name
+        self.policy = policy
+        self.memory = StudentState(student)
+
+    def reset(self) -> None:
+        super().reset()
+        self.memory.reset()
+
+    def _act(self, obs, privileged):
+        out = self.memory.step(models.as_tensor(obs))
+        a = self.policy(out["features"])
+        probs = torch.sigmoid(out["attack"])
+        return a.numpy(), {"mu": out["mu"].numpy(), "sigma": torch.exp(0.5 * out["logvar"]).numpy(),
+                           "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.numpy().tolist()))}
+
+
+class HrpController(Controller):
+    """Hybrid recovery policy: an RL task policy, and the autopilot's PID hold (action 0 = hold at the
+    current estimate) whenever a learned safety critic's risk exceeds ``threshold``; it hands back to the
+    task policy only after ``hold_steps`` consecutive steps with risk below ``release``."""
+
+    name = "hrp"
+
+    def __init__(self, policy: models.Policy, critic: models.SafetyCritic, threshold: float = 0.5,
+                 release: float = 0.25, hold_steps: int = 15) -> None:
+        super().__init__()
+        self.policy, self.critic = policy, critic
+        self.threshold, self.release, self.hold_steps = threshold, release, hold_steps
+        self.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self.recovering = False
+        self.calm = 0
+
+    def _act(self, obs, privileged):
+        x = models.scale_obs(models.as_tensor(obs))
+        a_task = self.policy(x)
+        risk = float(torch.sigmoid(self.critic(x, a_task.clamp(-1, 1))))
+        if not self.recovering and risk > self.threshold:
+            self.recovering, self.calm = True, 0
+        elif self.recovering:
+            self.calm = self.calm + 1 if risk < self.release else 0
+            if self.calm >= self.hold_steps:
+                self.recovering = False
+        a = np.zeros(oc.ACTION_DIM) if self.recovering else a_task.numpy()
+        return a, {"risk": risk, "recovering": self.recovering}
+
+
+def weight_path(name: str, weights_dir: str | Path | None = None) -> Path:
+    return Path(weights_dir or models.WEIGHTS_DIR) / f"{_WEIGHT_FILE[name]}.pt"
+
+
+def load_controller(name: str, weights_dir: str | Path | None = None) -> Controller:
+    """A fresh controller by registry name (weights from the package unless ``weights_dir`` is given)."""
+    if name not in NAMES:
+        raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(NAMES)}")
+    if name == "pid":
+        return PidController()
+    mods, record = models.load_weights(weight_path(name, weights_dir))
+    need = {"armor": ("student", "policy"), "armor-teacher": ("teacher", "policy"), "baseline-rl": ("policy",),
+            "rarl": ("policy",), "hrp": ("policy", "critic"), "armor-zs-gps": ("student", "policy"),
+            "armor-zs-gyro": ("student", "policy")}[name]
+    missing = [k for k in need if k not in mods]
+    if missing:
+        raise ValueError(f"weights for {name} lack module(s) {', '.join(missing)}")
+    if name == "armor-teacher":
+        return TeacherController(mods["teacher"], mods["policy"])
+    if name in ("armor", "armor-zs-gps", "armor-zs-gyro"):
+        return ArmorController(mods["student"], mods["policy"], name)
+    if name == "hrp":
+        sw = record.get("switch", {})
+        return HrpController(mods["policy"], mods["critic"], float(sw.get("threshold", 0.5)),
+                             float(sw.get("release", 0.25)), int(sw.get("hold_steps", 15)))
+    return ObsPolicyController(mods["policy"], name)

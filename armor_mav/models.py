@@ -1,0 +1,234 @@
+"""ARMOR's networks and their weight files.
+
+- :class:`TeacherVAE` - stage I encoder on s_t = <O_t, X_t>: latent (mu, sigma), attack-type and
+  reconstruction heads.
+- :class:`StudentLSTM` - stage II temporal VAE over the observation history (a stateful LSTM carried
+  across the flight), heads latent, attack type and reconstruction of O_t.
+- :class:`Policy` - the PPO actor's mean: an MLP from its input (latent (mu, sigma), or scaled O_t for the
+  baselines) to an action in [-1, 1]^3.
+- :class:`SafetyCritic` - HRP's classifier: probability of an unsafe event within a short horizon.
+
+Weight files are ``torch.save`` dicts of plain tensors and strings, read back with
+``torch.load(weights_only=True)``; each has a JSON record beside it (``NAME.json``) whose ``architecture``
+must agree with the file and whose ``sha256`` must match its bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from armor_mav import observation as oc
+
+LATENT_DIM = 20
+FORMAT = "armor-mav-weights/1"
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+OBS_SCALE_T = torch.as_tensor(oc.OBS_SCALE)
+PRIV_SCALE_T = torch.as_tensor(oc.PRIV_SCALE)
+N_CLASSES = len(oc.ATTACK_CLASSES)
+
+
+def scale_obs(obs: torch.Tensor) -> torch.Tensor:
+    """O_t (raw SI units) -> network units."""
+    return obs / OBS_SCALE_T
+
+
+def scale_state(obs: torch.Tensor, priv: torch.Tensor) -> torch.Tensor:
+    """s_t = <O_t, X_t> in network units (teacher input)."""
+    return torch.cat([obs / OBS_SCALE_T, priv / PRIV_SCALE_T], dim=-1)
+
+
+def _mlp(sizes: list[int], act: type[nn.Module] = nn.ELU) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(act())
+    return nn.Sequential(*layers)
+
+
+class TeacherVAE(nn.Module):
+    """Multi-head VAE teacher: s_t -> (mu, logvar), attack logits (from mu), reconstruction of s_t."""
+
+    def __init__(self, hidden: int = 128, latent: int = LATENT_DIM) -> None:
+        super().__init__()
+        self.in_dim = oc.OBS_DIM + oc.PRIV_DIM
+        self.hidden, self.latent = hidden, latent
+        self.body = _mlp([self.in_dim, hidden, hidden])
+        self.body.append(nn.ELU())
+        self.mu = nn.Linear(hidden, latent)
+        self.logvar = nn.Linear(hidden, latent)
+        self.attack = nn.Linear(latent, N_CLASSES)
+        self.decoder = _mlp([latent, hidden, self.in_dim])
+
+    def encode(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.body(s)
+        return self.mu(h), self.logvar(h).clamp(-8.0, 4.0)
+
+    @staticmethod
+    def features(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+        """The policy's input l = (mu, sigma)."""
+        return torch.cat([mu, torch.exp(0.5 * logvar)], dim=-1)
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        return self.features(*self.encode(s))
+
+    def losses(self, s: torch.Tensor, label: torch.Tensor, kl_weight: float) -> dict[str, torch.Tensor]:
+        """recon + KL + attack-classification terms for a batch of scaled states and multi-hot labels."""
+        mu, logvar = self.encode(s)
+        z = mu + torch.randn_like(mu) * torch.exp(0.5 * logvar)
+        recon = nn.functional.mse_loss(self.decoder(z), s)
+        kl = -0.5 * torch.mean(torch.sum(1 + logvar - mu.pow(2) - logvar.exp(), dim=-1))
+        attack = nn.functional.binary_cross_entropy_with_logits(self.attack(mu), label)
+        return {"recon": recon, "kl": kl_weight * kl, "attack": attack}
+
+    def arch(self) -> dict:
+        return {"hidden": self.hidden, "latent": self.latent}
+
+
+class StudentLSTM(nn.Module):
+    """Temporal VAE student over the observation history; input per step [O_t, O_t - O_{t-1}] scaled."""
+
+    def __init__(self, hidden: int = 128, latent: int = LATENT_DIM, delta_gain: float = 10.0) -> None:
+        super().__init__()
+        self.hidden, self.latent, self.delta_gain = hidden, latent, delta_gain
+        self.in_dim = 2 * oc.OBS_DIM
+        self.inp = nn.Sequential(nn.Linear(self.in_dim, hidden), nn.ELU())
+        self.lstm = nn.LSTM(hidden, hidden, batch_first=True)
+        self.mu = nn.Linear(hidden, latent)
+        self.logvar = nn.Linear(hidden, latent)
+        self.attack = nn.Linear(hidden, N_CLASSES)
+        self.recon = nn.Linear(hidden, oc.OBS_DIM)
+
+    def step_input(self, obs: torch.Tensor, prev_obs: torch.Tensor) -> torch.Tensor:
+        """Per-step input from raw O_t and O_{t-1} (same shape, [..., 12])."""
+        d = obs - prev_obs
+        d = torch.cat([d[..., :8], torch.remainder(d[..., 8:9] + torch.pi, 2 * torch.pi) - torch.pi, d[..., 9:]], -1)
+        return torch.cat([scale_obs(obs), self.delta_gain * scale_obs(d)], dim=-1)
+
+    def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """x: [B, T, 24] step inputs. Returns dict of heads [B, T, .] and the new LSTM state."""
+        h, state = self.lstm(self.inp(x), state)
+        mu, logvar = self.mu(h), self.logvar(h).clamp(-8.0, 4.0)
+        out = {"mu": mu, "logvar": logvar, "features": TeacherVAE.features(mu, logvar),
+               "attack": self.attack(h), "recon": self.recon(h)}
+        return out, state
+
+    def arch(self) -> dict:
+        return {"hidden": self.hidden, "latent": self.latent, "delta_gain": self.delta_gain}
+
+
+class Policy(nn.Module):
+    """Deterministic actor: the PPO policy's mean action (tanh MLP, as SB3's MlpPolicy)."""
+
+    def __init__(self, in_dim: int, hidden: int = 64) -> None:
+        super().__init__()
+        self.in_dim, self.hidden = in_dim, hidden
+        self.net = nn.Sequential(nn.Linear(in_dim, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(),
+                                 nn.Linear(hidden, oc.ACTION_DIM))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def arch(self) -> dict:
+        return {"in_dim": self.in_dim, "hidden": self.hidden}
+
+
+class SafetyCritic(nn.Module):
+    """HRP's safety critic: logit of P(unsafe within the horizon | scaled O_t, proposed action)."""
+
+    def __init__(self, hidden: int = 64) -> None:
+        super().__init__()
+        self.hidden = hidden
+        self.net = _mlp([oc.OBS_DIM + oc.ACTION_DIM, hidden, hidden, 1])
+
+    def forward(self, obs_scaled: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([obs_scaled, action], dim=-1)).squeeze(-1)
+
+    def arch(self) -> dict:
+        return {"hidden": self.hidden}
+
+
+MODULES: dict[str, type[nn.Module]] = {"TeacherVAE": TeacherVAE, "StudentLSTM": StudentLSTM,
+                                       "Policy": Policy, "SafetyCritic": SafetyCritic}
+
+
+# ----------------------------------------------------------------------------- weight files
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def architecture(modules: dict[str, nn.Module]) -> dict:
+    return {k: {"class": type(m).__name__, **m.arch()} for k, m in modules.items()}
+
+
+def save_weights(path: str | Path, name: str, modules: dict[str, nn.Module], record: dict) -> dict:
+    """Write ``path`` (.pt) and its JSON record ``path.with_suffix('.json')``; returns the record."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": FORMAT, "name": name, "architecture": json.dumps(architecture(modules), sort_keys=True),
+               "state": {k: {p: t.detach().cpu().clone() for p, t in m.state_dict().items()}
+                         for k, m in modules.items()}}
+    torch.save(payload, path)
+    rec = {"name": name, "format": FORMAT, "file": path.name, "sha256": sha256(path),
+           "architecture": architecture(modules), **record}
+    path.with_suffix(".json").write_text(json.dumps(rec, indent=2, sort_keys=True) + "\n")
+    return rec
+
+
+def load_weights(path: str | Path, check_record: bool = True) -> tuple[dict[str, nn.Module], dict]:
+    """Load a weight file into fresh modules; raise ValueError (one line) if anything disagrees."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"weight file {path} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # corrupt, truncated, or not a torch file
+        raise ValueError(f"weight file {path.name} is corrupt or not a torch weight file "
+                         f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise ValueError(f"weight file {path.name} is not an {FORMAT} file")
+    arch = json.loads(payload["architecture"])
+    record: dict = {}
+    if check_record:
+        rpath = path.with_suffix(".json")
+        if not rpath.is_file():
+            raise ValueError(f"weight file {path.name} has no JSON record {rpath.name}")
+        try:
+            record = json.loads(rpath.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"JSON record {rpath.name} is not valid JSON: {e}") from None
+        if record.get("architecture") != arch:
+            raise ValueError(f"JSON record {rpath.name} does not match {path.name}: architecture differs")
+        if record.get("sha256") != sha256(path):
+            raise ValueError(f"JSON record {rpath.name} does not match {path.name}: sha256 differs")
+    modules: dict[str, nn.Module] = {}
+    for key, spec in arch.items():
+        spec = dict(spec)
+        cls = MODULES.get(spec.pop("class"))
+        if cls is None or key not in payload["state"]:
+            raise ValueError(f"weight file {path.name}: unknown or missing module {key!r}")
+        m = cls(**spec)
+        state = payload["state"][key]
+        expected = m.state_dict()
+        if set(state) != set(expected):
+            raise ValueError(f"weight file {path.name}: module {key} has tensors {sorted(set(state) ^ set(expected))} "
+                             "that do not match its architecture")
+        for p, t in state.items():
+            if tuple(t.shape) != tuple(expected[p].shape):
+                raise ValueError(f"weight file {path.name}: {key}.{p} has shape {tuple(t.shape)}, "
+                                 f"architecture needs {tuple(expected[p].shape)}")
+        m.load_state_dict(state)
+        m.eval()
+        modules[key] = m
+    return modules, record
+
+
+def as_tensor(x: np.ndarray) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x, dtype=np.float32))

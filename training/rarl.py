@@ -1,0 +1,135 @@
+"""RARL baseline: a PPO protagonist on raw O_t alternating with an attack-choosing adversary.
+
+The adversary is episodic (SpecGuard-style, notes section 1.4): at each reset it picks the attacked
+sensor and the attack's magnitude and duration (squashed into the attack table's ranges); the other
+shape parameters are drawn at random by ``simulator.attacks.sample_attack``. Its reward is minus the
+protagonist's episode return (zero-sum). Phases alternate: the protagonist trains with PPO for
+``timesteps / iterations`` steps against the frozen adversary, then the adversary takes policy-gradient
+steps on the episodes of that phase, with the protagonist frozen. At test time the adversary is gone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from simulator.attacks import MAGNITUDE_RANGE, MAX_DURATION, AttackSchedule, sample_attack
+from training.common import Curve, plot_curve
+from training.ppo_stage import export, final_metrics, train_ppo
+
+FAMILIES = ("gps", "gyro", "accel", "mag", "flow")
+
+
+class Adversary(torch.nn.Module):
+    """Categorical over attacked sensor x Gaussian over (magnitude, duration) pre-squash values."""
+
+    def __init__(self, lr: float, ent_coef: float, seed: int) -> None:
+        super().__init__()
+        self.logits = torch.nn.Parameter(torch.zeros(len(FAMILIES)))
+        self.mean = torch.nn.Parameter(torch.zeros(len(FAMILIES), 2))
+        self.log_std = torch.nn.Parameter(torch.zeros(2))
+        self.opt = torch.optim.Adam(self.parameters(), lr=lr)
+        self.ent_coef = ent_coef
+        self.rng = np.random.default_rng(seed)
+        self.buffer: list[tuple[int, np.ndarray, float]] = []
+
+    def choose(self) -> tuple[int, np.ndarray]:
+        with torch.no_grad():
+            f = int(torch.distributions.Categorical(logits=self.logits).sample())
+            u = (self.mean[f] + torch.exp(self.log_std) * torch.randn(2)).numpy()
+        return f, u
+
+    def schedule(self, f: int, u: np.ndarray, start: tuple[float, float], max_s: float | None) -> AttackSchedule:
+        fam = FAMILIES[f]
+        spec = sample_attack(fam, self.rng, start, max_s)
+        lo, hi = MAGNITUDE_RANGE[fam]
+        sig = 1.0 / (1.0 + np.exp(-u))
+        dur_hi = MAX_DURATION[fam] if max_s is None else min(max_s, MAX_DURATION[fam])
+        return AttackSchedule([replace(spec, magnitude=float(lo + (hi - lo) * sig[0]),
+                                       duration=float(dur_hi * (0.25 + 0.75 * sig[1])))])
+
+    def update(self, steps: int) -> dict:
+        """Policy-gradient steps on the buffered (choice, protagonist return) pairs; clears the buffer."""
+        if len(self.buffer) < 4:
+            return {}
+        f = torch.tensor([b[0] for b in self.buffer])
+        u = torch.tensor(np.array([b[1] for b in self.buffer]), dtype=torch.float32)
+        ret = torch.tensor([b[2] for b in self.buffer], dtype=torch.float32)
+        adv = -(ret - ret.mean()) / (ret.std() + 1e-6)  # the adversary's reward is -return
+        for _ in range(steps):
+            cat = torch.distributions.Categorical(logits=self.logits)
+            gauss = torch.distributions.Normal(self.mean[f], torch.exp(self.log_std))
+            logp = cat.log_prob(f) + gauss.log_prob(u).sum(-1)
+            ent = cat.entropy() + gauss.entropy().sum(-1).mean()
+            loss = -(logp * adv).mean() - self.ent_coef * ent
+            self.opt.zero_grad()
+            loss.backward()
+            self.opt.step()
+        self.buffer.clear()
+        probs = torch.softmax(self.logits, 0).detach().numpy()
+        return {"family_probs": dict(zip(FAMILIES, np.round(probs, 3).tolist())),
+                "magnitude_frac": dict(zip(FAMILIES, np.round(1 / (1 + np.exp(-self.mean[:, 0].detach().numpy())),
+                                                                3).tolist()))}
+
+
+class AdversaryAttacks(gym.Wrapper):
+    """Lets the adversary set each episode's attack (or none, with probability ``p_none``)."""
+
+    def __init__(self, env: gym.Env, adversary: Adversary, p_none: float, start: tuple[float, float],
+                 max_s: float | None) -> None:
+        super().__init__(env)
+        self.adv, self.p_none, self.start, self.max_s = adversary, p_none, start, max_s
+        self._choice: tuple[int, np.ndarray] | None = None
+        self._ret = 0.0
+
+    def reset(self, **kw):
+        base = self.env.unwrapped
+        if self.adv.rng.random() < self.p_none:
+            self._choice = None
+            base.forced_schedule = AttackSchedule([])
+        else:
+            self._choice = self.adv.choose()
+            base.forced_schedule = self.adv.schedule(*self._choice, self.start, self.max_s)
+        self._ret = 0.0
+        return self.env.reset(**kw)
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        self._ret += r
+        if (term or trunc) and self._choice is not None:
+            self.adv.buffer.append((self._choice[0], self._choice[1], self._ret))
+        return obs, r, term, trunc, info
+
+
+def run_rarl(cfg: dict, out: Path, resume: bool = False) -> dict:
+    ac = cfg["adversary"]
+    adv = Adversary(float(ac["lr"]), float(ac["ent_coef"]), int(cfg["seed"]))
+    start = tuple(cfg["env"].get("attack_start", (2.0, 10.0)))
+    max_s = cfg["env"].get("max_attack_s")
+
+    def wrap(env):
+        return AdversaryAttacks(env, adv, float(ac["p_none"]), start, max_s)
+
+    total, iters = int(cfg["timesteps"]), int(cfg["iterations"])
+    model, curve, wall, log = None, Curve(out / "curve.csv"), 0.0, []
+    if not resume:
+        curve.path.unlink(missing_ok=True)
+        curve = Curve(out / "curve.csv")
+    for i in range(iters):
+        target = total * (i + 1) // iters
+        model, curve, w = train_ppo(cfg, out, teacher=False, resume=resume and i == 0, extra=wrap,
+                                    timesteps=target, model=model, curve=curve, desc=f"rarl {i + 1}/{iters}")
+        wall += w
+        log.append(adv.update(int(ac["steps_per_phase"])))
+    mods = export(model, teacher=False)
+    cfg_eval = dict(cfg)
+    metrics = final_metrics(cfg_eval, mods, False, curve)
+    metrics["adversary_last"] = next((x for x in reversed(log) if x), {})
+    plot_curve(curve.path, out / "curve.png", "RARL protagonist (episodes under adversary attacks)")
+    record = {"timesteps": int(model.num_timesteps), "wall_time_s": round(wall, 1),
+              "env_steps_per_s": round(int(model.num_timesteps) / max(wall, 1e-9), 1), "final_metrics": metrics}
+    return {"modules": mods, "record": record}

@@ -1,0 +1,182 @@
+"""Stage II: distil the teacher's latent into the LSTM student (DAgger on teacher-labelled rollouts).
+
+Each iteration flies episodes with the *student's* latent driving the frozen policy (the first
+iteration lets the teacher drive, so the buffer starts with good flights), stores O_t, X_t and the
+attack label, then trains the student on the buffer with the paper's Eq. 3:
+
+    ||l - l_bar||^2 + ||pi(l) - pi(l_bar)||^2 + L_attack   (+ a small O_t reconstruction term)
+
+where l_bar = teacher(O_t, X_t). The student runs over whole flights with truncated back-propagation
+(state carried between chunks), exactly as it is stepped at deployment.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from armor_mav import models
+from armor_mav.controllers import StudentState
+from training.common import Curve, Timer, episode_attack_name, make_env, plot_curve, write_json
+
+
+def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, noise: float,
+            rng: np.random.Generator, seed: int, bar: tqdm, curve: Curve, t0: int) -> tuple[list[dict], float, int]:
+    """Fly ``episodes`` flights; returns the episodes, the on-policy latent error and the step count."""
+    mem = StudentState(student)
+    data, err, n_err, steps = [], 0.0, 0, 0
+    for k in range(episodes):
+        obs, info = env.reset(seed=seed + k)
+        mem.reset()
+        tag = episode_attack_name(env)
+        obs_l, X, Y = [obs], [info["privileged"]], [info["attack_label"]]
+        total, done = 0.0, False
+        while not done:
+            with torch.no_grad():
+                l_bar = teacher(models.scale_state(models.as_tensor(obs), models.as_tensor(info["privileged"])))
+                l_stu = mem.step(models.as_tensor(obs))["features"]
+                err += float(torch.sum((l_stu - l_bar) ** 2))
+                n_err += 1
+                a = policy(l_bar if teacher_drives else l_stu).numpy()
+            a = np.clip(a + noise * rng.standard_normal(3), -1.0, 1.0)
+            obs, r, term, trunc, info = env.step(a)
+            total += r
+            steps += 1
+            done = term or trunc
+            if not done:
+                obs_l.append(obs)
+                X.append(info["privileged"])
+                Y.append(info["attack_label"])
+        bar.update(len(obs_l))
+        curve.add(t0 + steps, total, len(obs_l), tag)
+        data.append({"obs": np.array(obs_l, np.float32), "priv": np.array(X, np.float32),
+                     "label": np.array(Y, np.float32)})
+    return data, err / max(n_err, 1), steps
+
+
+def _batch(eps: list[dict]) -> dict[str, torch.Tensor]:
+    T = max(len(e["obs"]) for e in eps)
+    B = len(eps)
+    out = {k: torch.zeros(B, T, eps[0][k].shape[1]) for k in ("obs", "priv", "label")}
+    mask = torch.zeros(B, T)
+    for i, e in enumerate(eps):
+        n = len(e["obs"])
+        for k in ("obs", "priv", "label"):
+            out[k][i, :n] = torch.from_numpy(e[k])
+        mask[i, :n] = 1.0
+    out["mask"] = mask
+    return out
+
+
+def latent_error(buffer: list[dict], teacher, student) -> float:
+    """Mean ||l - l_bar||^2 over held-out flights, the student stepped over each whole flight."""
+    b = _batch(buffer)
+    with torch.no_grad():
+        prev = torch.cat([b["obs"][:, :1], b["obs"][:, :-1]], dim=1)
+        out, _ = student(student.step_input(b["obs"], prev))
+        l_bar = teacher(models.scale_state(b["obs"], b["priv"]))
+        err = ((out["features"] - l_bar) ** 2).sum(-1)
+    return float((err * b["mask"]).sum() / b["mask"].sum())
+
+
+def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: np.random.Generator) -> dict:
+    """A few epochs of Eq. 3 over the buffer; returns the mean loss terms of the last epoch."""
+    w = tc["weights"]
+    B, chunk = int(tc["batch_episodes"]), int(tc["tbptt"])
+    logs: dict[str, list[float]] = {}
+    for _ in range(int(tc["epochs_per_iter"])):
+        logs = {k: [] for k in ("latent", "action", "attack", "recon")}
+        order = rng.permutation(len(buffer))
+        for i in range(0, len(order), B):
+            b = _batch([buffer[j] for j in order[i:i + B]])
+            obs, mask = b["obs"], b["mask"]
+            prev = torch.cat([obs[:, :1], obs[:, :-1]], dim=1)
+            x = student.step_input(obs, prev)
+            with torch.no_grad():
+                l_bar = teacher(models.scale_state(obs, b["priv"]))
+                a_bar = policy(l_bar)
+            state = None
+            for s in range(0, obs.shape[1], chunk):
+                sl = slice(s, s + chunk)
+                m = mask[:, sl]
+                if m.sum() == 0:
+                    break
+                out, state = student(x[:, sl], state)
+                state = (state[0].detach(), state[1].detach())
+                n = m.sum()
+                lat = (((out["features"] - l_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
+                act = (((policy(out["features"]) - a_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
+                att = (torch.nn.functional.binary_cross_entropy_with_logits(
+                    out["attack"], b["label"][:, sl], reduction="none").mean(-1) * m).sum() / n
+                rec = (((out["recon"] - models.scale_obs(obs[:, sl])) ** 2).mean(-1) * m).sum() / n
+                loss = w["latent"] * lat + w["action"] * act + w["attack"] * att + w["recon"] * rec
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(student.parameters(), float(tc["grad_clip"]))
+                opt.step()
+                for k, v in (("latent", lat), ("action", act), ("attack", att), ("recon", rec)):
+                    logs[k].append(float(v.detach()))
+    return {k: float(np.mean(v)) for k, v in logs.items() if v}
+
+
+def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) -> dict:
+    """Train the student; writes ``out/student.pt`` checkpoints, curve and latent-error log."""
+    torch.set_num_threads(1)
+    torch.manual_seed(int(cfg["seed"]))
+    rng = np.random.default_rng(int(cfg["seed"]))
+    out.mkdir(parents=True, exist_ok=True)
+    teacher, policy = teacher_mods["teacher"].eval(), teacher_mods["policy"].eval()
+    for p in list(teacher.parameters()) + list(policy.parameters()):
+        p.requires_grad_(False)
+    sc, tc = cfg["student"], cfg["train"]
+    student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]))
+    opt = torch.optim.Adam(student.parameters(), lr=float(tc["lr"]))
+    ckpt = out / "student_checkpoint.pt"
+    start, history, steps, buffer, logs = 0, [], 0, [], {}
+    curve = Curve(out / "curve.csv")
+    if resume and ckpt.is_file():
+        st = torch.load(ckpt, map_location="cpu", weights_only=True)
+        student.load_state_dict(st["student"])
+        opt.load_state_dict(st["opt"])
+        start, steps = int(st["iteration"]), int(st["steps"])
+        history = [dict(zip(("iteration", "latent_error", "steps", "onpolicy"), map(float, r)))
+                   for r in st["history"].tolist()]
+        print(f"resuming student at iteration {start} ({steps} steps); the DAgger buffer restarts empty")
+    else:
+        curve.path.unlink(missing_ok=True)
+        curve = Curve(out / "curve.csv")
+    env = make_env(cfg["env"])
+    iters, per, n_val = int(cfg["iterations"]), int(cfg["episodes_per_iter"]), int(cfg.get("val_episodes", 4))
+    timer = Timer()
+    bar = tqdm(total=(iters * per + n_val) * int(cfg["env"]["episode_s"] * 30), initial=steps,
+               desc=cfg["name"] + " (student)", unit="step", mininterval=5.0)
+    try:
+        # held-out flights (teacher-driven, fixed seeds) on which the latent error is tracked
+        val, _, _ = collect(env, teacher, student, policy, n_val, True, 0.0, rng, 9_000_000, bar,
+                            Curve(out / "val_curve.csv"), 0)
+        for it in range(start, iters):
+            drives = it < int(cfg.get("teacher_drives_iters", 1))
+            data, err, n = collect(env, teacher, student, policy, per, drives, float(cfg["action_noise"]), rng,
+                                   int(cfg["seed"]) * 100_000 + it * per, bar, curve, steps)
+            steps += n
+            buffer = (buffer + data)[-int(tc["buffer_episodes"]):]
+            logs = train_on(buffer, teacher, student, policy, opt, tc, rng)
+            v_err = latent_error(val, teacher, student)
+            history.append({"iteration": it, "latent_error": v_err, "steps": steps, "onpolicy": err})
+            bar.set_postfix(val_latent_err=f"{v_err:.3f}", onpolicy_err=f"{err:.3f}")
+            torch.save({"student": student.state_dict(), "opt": opt.state_dict(), "iteration": it + 1,
+                        "steps": steps, "history": torch.tensor([[h["iteration"], h["latent_error"], h["steps"],
+                                                                  h["onpolicy"]] for h in history])}, ckpt)
+    finally:
+        bar.close()
+        env.close()
+    plot_curve(curve.path, out / "curve.png", cfg["name"] + " student (DAgger rollouts)")
+    record = {"timesteps": steps, "wall_time_s": round(timer.elapsed, 1),
+              "env_steps_per_s": round(steps / max(timer.elapsed, 1e-9), 1),
+              "latent_error": [round(h["latent_error"], 4) for h in history],
+              "latent_error_onpolicy": [round(h["onpolicy"], 4) for h in history], "last_losses": logs}
+    write_json(out / "student.json", record)
+    return {"modules": {"teacher": teacher, "student": student.eval(), "policy": policy}, "record": record}
