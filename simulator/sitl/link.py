@@ -97,10 +97,15 @@ class UdpLink:
             try:
                 msgs = self.parser.parse_buffer(data) or []
             except Exception:  # noqa: BLE001 - a fuzzed frame may trip any pymavlink decoder
-                self.bad += 1
+                msgs = [None]
+            if msgs == [None] or self.parser.buf_len() > 0:
+                # a datagram holds whole frames: never let a truncated one swallow the next datagram
                 self.parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
                 self.parser.robust_parsing = True
-                continue
+                if msgs == [None]:
+                    self.bad += 1
+                    continue
+                self.bad += 1
             good = [m for m in msgs if m.get_type() != "BAD_DATA"]
             self.bad += len(msgs) - len(good)
             if good:

@@ -103,7 +103,8 @@ class ParamTable:
             return f"{name} is read-only"
         if spec.kind == INT32 and value != int(value):
             return f"{name}: integer expected"
-        if not spec.lo <= value <= spec.hi:
+        tol = 1e-6 * max(1.0, abs(spec.lo), abs(spec.hi))  # float32 rounding of the limits themselves
+        if not spec.lo - tol <= value <= spec.hi + tol:
             return f"{name} {value:g} outside [{spec.lo:g}, {spec.hi:g}]"
         self.values[name] = float(value)
         return None

@@ -78,10 +78,10 @@ class Telemetry:
         return self.srv.sim
 
     def _ms(self) -> int:
-        return int(self.sim.time * 1000) & 0xFFFFFFFF
+        return round(self.sim.steps * self.sim.dt * 1e3) & 0xFFFFFFFF  # from the step count: no float drift
 
     def _us(self) -> int:
-        return int(self.sim.time * 1e6)
+        return round(self.sim.steps * self.sim.dt * 1e6)
 
     # ----------------------------------------------------------------- messages
     def heartbeat(self) -> M.MAVLink_heartbeat_message:

@@ -1,0 +1,162 @@
+"""In-process checks of the SITL's encodings: PX4 modes, parameters, geodesy, setpoints, the attack channel."""
+
+from __future__ import annotations
+
+import math
+import struct
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from armor_mav.observation import build_privileged
+from simulator.attacks import AttackSchedule, ScenarioError, make_attack
+from simulator.autopilot import Mode
+from simulator.estimator import EstimatedState
+from simulator.rotations import matrix_from_euler
+from simulator.sitl import px4_modes
+from simulator.sitl.attack_control import AttackAnnouncer, spec_from_params
+from simulator.sitl.geo import GeoOrigin, parse_home
+from simulator.sitl.link import parse_link
+from simulator.sitl.params import BY_NAME, INT32, REAL32, ParamTable, decode_value, encode_value
+from simulator.sitl.setpoints import SetpointError, attitude_target, position_target_local
+from simulator.sitl.truth import attack_array, decode_attack_array
+
+NAN = float("nan")
+
+
+def test_px4_custom_modes_match_the_reference_table():
+    # values from PX4's px4_custom_mode.h as listed in notes/mavlink-px4.md
+    assert px4_modes.custom_mode(Mode.HOLD) == 50593792
+    assert px4_modes.custom_mode(Mode.TAKEOFF) == 33816576
+    assert px4_modes.custom_mode(Mode.LAND) == 100925440
+    assert px4_modes.custom_mode(Mode.RTL) == 84148224
+    assert px4_modes.custom_mode(Mode.OFFBOARD) == 393216
+    assert px4_modes.custom_mode(Mode.POSITION) == 196608
+    assert px4_modes.base_mode(Mode.HOLD, False) == 29 and px4_modes.base_mode(Mode.HOLD, True) == 157
+    for mode in Mode:
+        assert px4_modes.mode_from_px4(*px4_modes.decode_custom_mode(px4_modes.custom_mode(mode))) == mode
+    assert px4_modes.mode_from_px4(1, 0) is None  # MANUAL needs RC
+    assert px4_modes.mode_from_px4(4, 0) is None  # AUTO without sub-mode = MISSION, not emulated
+
+
+def test_int_params_are_bytewise_and_c_cast_is_understood():
+    spec = BY_NAME["COM_OBL_RC_ACT"]
+    raw = encode_value(spec, 4)
+    assert raw == pytest.approx(5.6e-45, rel=0.01)
+    assert decode_value(spec, raw, INT32) == 4
+    assert decode_value(spec, 4.0, INT32) == 4  # C-cast
+    assert decode_value(spec, 0.0, INT32) == 0
+    real = BY_NAME["MIS_TAKEOFF_ALT"]
+    assert decode_value(real, 5.0, REAL32) == 5.0
+    assert decode_value(real, struct.unpack("<f", struct.pack("<i", 7))[0], INT32) == 7
+
+
+def test_param_table_refuses_and_keeps_the_old_value():
+    t = ParamTable()
+    assert t.set("MIS_TAKEOFF_ALT", 5.0) is None and t["MIS_TAKEOFF_ALT"] == 5.0
+    for bad in (1000.0, -1.0, NAN, math.inf):
+        assert t.set("MIS_TAKEOFF_ALT", bad) is not None
+        assert t["MIS_TAKEOFF_ALT"] == 5.0
+    assert "read-only" in t.set("MAV_SYS_ID", 2)
+    assert "integer" in t.set("ATK_SENSOR", 1.5)
+    assert t.set("ATK_RATE", float(np.float32(0.01))) is None  # float32 image of the lower limit
+
+
+def test_geo_round_trip_and_home_parsing():
+    o = GeoOrigin(47.397742, 8.545594, 488.0)
+    lat, lon, alt = o.to_global(100.0, -50.0, -20.0)
+    assert alt == pytest.approx(508.0)
+    n, e, d = o.to_local(lat, lon, alt)
+    assert (n, e, d) == pytest.approx((100.0, -50.0, -20.0), abs=1e-6)
+    assert parse_home("1.5,2.5,3") == GeoOrigin(1.5, 2.5, 3.0)
+    for bad in ("1,2", "a,b,c", "95,0,0", "0,200,0", "0,0,nan"):
+        with pytest.raises(ValueError):
+            parse_home(bad)
+
+
+def test_link_parsing():
+    s = parse_link("14580:14540", "api")
+    assert (s.bind_port, s.remote_port, s.profile, s.truth) == (14580, 14540, "onboard", False)
+    assert parse_link("1:2:normal", "x").truth
+    for bad in ("14580", "a:b", "0:1", "1:2:fast", "1:2:3:4"):
+        with pytest.raises(ValueError):
+            parse_link(bad, "x")
+
+
+def _sp(mask, frame=1, **kw):
+    f = dict(x=NAN, y=NAN, z=NAN, vx=NAN, vy=NAN, vz=NAN, afx=NAN, afy=NAN, afz=NAN, yaw=NAN, yaw_rate=NAN)
+    f.update(kw)
+    return SimpleNamespace(type_mask=mask, coordinate_frame=frame, **f)
+
+
+def test_setpoint_masks_as_mavsdk_sends_them():
+    est = EstimatedState(rot=matrix_from_euler(0, 0, math.pi / 2), euler=(0.0, 0.0, math.pi / 2))
+    t = position_target_local(_sp(0x09F8, x=1, y=2, z=-3, yaw=0.5), est)  # set_position_ned
+    assert list(t.pos) == [1, 2, -3] and t.vel is None and t.acc is None and t.yaw == 0.5 and t.yaw_rate is None
+    t = position_target_local(_sp(0x09C7, vx=1, vy=0, vz=0, yaw=0.0), est)  # set_velocity_ned
+    assert t.pos is None and list(t.vel) == [1, 0, 0]
+    t = position_target_local(_sp(0x0C3F, afx=0.5, afy=0, afz=0), est)  # set_acceleration_ned
+    assert list(t.acc) == [0.5, 0, 0] and t.yaw is None
+    t = position_target_local(_sp(0x05C7, frame=8, vx=2, vy=0, vz=0, yaw_rate=0.1), est)  # set_velocity_body
+    assert t.vel == pytest.approx([0, 2, 0], abs=1e-9) and t.yaw_rate == 0.1 and t.yaw is None
+    with pytest.raises(SetpointError, match="frame 3"):
+        position_target_local(_sp(0x09F8, frame=3, x=1, y=2, z=3), est)
+    with pytest.raises(SetpointError, match="force"):
+        position_target_local(_sp(0x0C3F | 0x200, afx=1, afy=0, afz=0), est)
+    with pytest.raises(SetpointError, match="invalid"):
+        position_target_local(_sp(0x0FFF), est)
+
+
+def test_attitude_target_modes():
+    half = math.radians(10) / 2
+    m = SimpleNamespace(type_mask=7, q=[math.cos(half), 0, 0, math.sin(half)], thrust=0.6,
+                        body_roll_rate=0, body_pitch_rate=0, body_yaw_rate=0)
+    t = attitude_target(m, 0.5)
+    assert t.euler[2] == pytest.approx(math.radians(10)) and t.thrust == 0.6 and t.rates is None
+    m = SimpleNamespace(type_mask=128, q=[1, 0, 0, 0], thrust=0.4, body_roll_rate=0.1, body_pitch_rate=0.2,
+                        body_yaw_rate=0.3)
+    t = attitude_target(m, 0.5)
+    assert t.rates == (0.1, 0.2, 0.3) and t.euler is None
+    with pytest.raises(SetpointError):
+        attitude_target(SimpleNamespace(type_mask=7, q=[0, 0, 0, 0], thrust=0.5), 0.5)
+    with pytest.raises(SetpointError):
+        attitude_target(SimpleNamespace(type_mask=7, q=[1, 0, 0, 0], thrust=1.5), 0.5)
+
+
+def test_attack_channel_gives_the_same_privileged_vector():
+    sched = AttackSchedule([make_attack("gps", magnitude=5.0, rate=1.0, start=0.0, duration=10.0),
+                            make_attack("gyro", magnitude=20.0, axis="pitch", frequency=1.0, start=1.0)])
+    st = sched.evaluate(2.3)
+    decoded = decode_attack_array(np.float32(attack_array(st)).tolist())
+    assert decoded.active == ("gps", "gyro")
+    assert np.allclose(build_privileged(decoded), build_privileged(st), atol=1e-5)
+    assert not build_privileged(decode_attack_array(attack_array(sched.evaluate(50.0)))).any()
+
+
+def test_attack_parameters_build_valid_specs_or_refuse():
+    v = ParamTable().values
+    spec = spec_from_params(v, start=3.0)
+    assert (spec.sensor, spec.pattern, spec.magnitude, spec.start) == ("gps", "drift", 5.0, 3.0)
+    v.update(ATK_SENSOR=1, ATK_AXIS=2, ATK_MAG=30.0)
+    spec = spec_from_params(v, start=0.0)
+    assert (spec.sensor, spec.pattern, spec.axis) == ("gyro", "oscillatory", "yaw")
+    v.update(ATK_SENSOR=2, ATK_MAG=30.0)  # accel: 30 m/s^2 is outside the paper's range
+    with pytest.raises(ScenarioError):
+        spec_from_params(v, start=0.0)
+    v.update(ATK_SENSOR=1, ATK_PATTERN=1)  # gyro has no drift pattern
+    with pytest.raises(ScenarioError):
+        spec_from_params(v, start=0.0)
+
+
+def test_announcer_reports_each_start_and_end_once():
+    sched = AttackSchedule([make_attack("gps", magnitude=5.0, start=1.0, duration=2.0)])
+    a = AttackAnnouncer()
+    assert a.update(sched, 0.5) == []
+    assert [k for k, _ in a.update(sched, 1.5)] == ["start"]
+    assert a.update(sched, 2.0) == []
+    assert [k for k, _ in a.update(sched, 3.5)] == ["end"]
+    sched.add(make_attack("mag", magnitude=20.0, start=4.0))
+    a.update(sched, 4.5)
+    sched.stop("mag", 5.0)
+    assert [(k, s.sensor) for k, s in a.update(sched, 5.0)] == [("end", "mag")]
