@@ -10,8 +10,10 @@
     included.
 
 Each figure is the best of ``--repeats`` timed windows (the machine is shared, so the
-best window is the least disturbed one). The gym-pybullet-drones HoverAviary figure is
-QUOTED from ``shared/notes/simulator-and-method.md`` section 2.9, not measured here.
+best window is the least disturbed one), in wall-clock steps/s and, beside it, steps per
+second of this process's CPU time (less sensitive to other processes on the machine).
+The gym-pybullet-drones HoverAviary figure is QUOTED from
+``shared/notes/simulator-and-method.md`` section 2.9, not measured here.
 """
 
 from __future__ import annotations
@@ -29,8 +31,18 @@ HOVER_AVIARY_PID_QUOTED = 1530.0
 TARGET_FACTOR = 3.0
 
 
-def bare_pybullet(seconds: float) -> float:
-    """Env steps/s of a bare loop: 8 x (applyExternalForce + stepSimulation)."""
+class _Clock:
+    """Wall-clock and process-CPU time of one timed window."""
+
+    def __init__(self) -> None:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+
+    def rates(self, n: int) -> tuple[float, float]:
+        return n / (time.perf_counter() - self.wall), n / (time.process_time() - self.cpu)
+
+
+def bare_pybullet(seconds: float) -> tuple[float, float]:
+    """Env steps/s (wall, CPU) of a bare loop: 8 x (applyExternalForce + stepSimulation)."""
     import pybullet as p
 
     c = p.connect(p.DIRECT)
@@ -42,8 +54,8 @@ def bare_pybullet(seconds: float) -> float:
         body = p.createMultiBody(2.0, shape, basePosition=[0, 0, 5], physicsClientId=c)
         hover = [0.0, 0.0, 2.0 * 9.81]
         n = 0
-        t0 = time.perf_counter()
-        deadline = t0 + seconds
+        clock = _Clock()
+        deadline = clock.wall + seconds
         while True:
             for _ in range(PHYSICS_PER_STEP):
                 p.applyExternalForce(body, -1, hover, (0.0, 0.0, 0.0), p.LINK_FRAME, physicsClientId=c)
@@ -53,13 +65,13 @@ def bare_pybullet(seconds: float) -> float:
                 p.resetBasePositionAndOrientation(body, [0, 0, 5], [0, 0, 0, 1], physicsClientId=c)
             if n % 64 == 0 and time.perf_counter() >= deadline:
                 break
-        return n / (time.perf_counter() - t0)
+        return clock.rates(n)
     finally:
         p.disconnect(c)
 
 
-def whole_env(attack: str | list[str] | None, policy: str, seconds: float, seed: int = 0) -> tuple[float, int]:
-    """Env steps/s of armor/GoalReach-v0 (resets included) and the number of episodes started."""
+def whole_env(attack: str | list[str] | None, policy: str, seconds: float, seed: int = 0) -> tuple[float, float]:
+    """Env steps/s (wall, CPU) of armor/GoalReach-v0, resets included."""
     import gymnasium as gym
 
     import training  # noqa: F401  (registers the env)
@@ -69,9 +81,9 @@ def whole_env(attack: str | list[str] | None, policy: str, seconds: float, seed:
     try:
         rng = np.random.default_rng(seed)
         obs, _ = env.reset(seed=seed)
-        episodes, n = 1, 0
-        t0 = time.perf_counter()
-        deadline = t0 + seconds
+        n = 0
+        clock = _Clock()
+        deadline = clock.wall + seconds
         while True:
             if policy == "random":
                 a = rng.uniform(-1.0, 1.0, 3).astype(np.float32)
@@ -81,10 +93,9 @@ def whole_env(attack: str | list[str] | None, policy: str, seconds: float, seed:
             n += 1
             if term or trunc:
                 obs, _ = env.reset()
-                episodes += 1
             if n % 32 == 0 and time.perf_counter() >= deadline:
                 break
-        return n / (time.perf_counter() - t0), episodes
+        return clock.rates(n)
     finally:
         env.close()
 
@@ -113,25 +124,30 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         pass
 
-    bare = max(bare_pybullet(args.seconds) for _ in range(args.repeats))
-    print(f"bare PyBullet loop (8 x applyExternalForce+stepSimulation): {bare:10.0f} env steps/s "
-          f"({bare * PHYSICS_PER_STEP:.0f} physics steps/s)")
+    def best(runs: list[tuple[float, float]]) -> tuple[float, float]:
+        return max(r[0] for r in runs), max(r[1] for r in runs)
+
+    bare, bare_cpu = best([bare_pybullet(args.seconds) for _ in range(args.repeats)])
+    print(f"bare PyBullet loop (8 x applyExternalForce+stepSimulation): {bare:.0f} env steps/s "
+          f"({bare * PHYSICS_PER_STEP:.0f} physics steps/s); {bare_cpu:.0f} per CPU-second")
     target = TARGET_FACTOR * HOVER_AVIARY_PID_QUOTED
     print(f"HoverAviary PID 240/30 Hz (QUOTED from notes section 2.9, not measured): "
           f"{HOVER_AVIARY_PID_QUOTED:.0f} steps/s; target {TARGET_FACTOR:g}x = {target:.0f} steps/s")
-    print(f"{'attack':>12} {'policy':>8} {'steps/s':>9} {'env/bare':>9} {'vs quoted HoverAviary':>22}")
-    worst = float("inf")
+    print(f"{'attack':>10} {'policy':>8} {'steps/s':>8} {'env/bare':>9} {'vs quoted':>10} {'per CPU-s':>10}")
+    worst = worst_cpu = float("inf")
     for attack in args.attacks.split(","):
         for policy in args.policies.split(","):
             if policy not in ("random", "towards"):
                 print(f"error: unknown policy {policy!r}", file=sys.stderr)
                 return 2
-            runs = [whole_env(_attack_arg(attack), policy, args.seconds, seed=k) for k in range(args.repeats)]
-            rate = max(r for r, _ in runs)
-            worst = min(worst, rate)
-            print(f"{attack:>12} {policy:>8} {rate:9.0f} {rate / bare:9.3f} {rate / HOVER_AVIARY_PID_QUOTED:21.2f}x")
-    print(f"slowest setting: {worst:.0f} env steps/s = {worst / HOVER_AVIARY_PID_QUOTED:.2f}x the quoted "
-          f"HoverAviary figure ({'meets' if worst >= target else 'below'} the {target:.0f} target)")
+            rate, cpu = best([whole_env(_attack_arg(attack), policy, args.seconds, seed=k)
+                              for k in range(args.repeats)])
+            worst, worst_cpu = min(worst, rate), min(worst_cpu, cpu)
+            print(f"{attack:>10} {policy:>8} {rate:8.0f} {rate / bare:9.3f} "
+                  f"{rate / HOVER_AVIARY_PID_QUOTED:9.2f}x {cpu:10.0f}")
+    print(f"slowest setting: {worst:.0f} env steps/s ({worst_cpu:.0f} per CPU-second) = "
+          f"{worst / HOVER_AVIARY_PID_QUOTED:.2f}x the quoted HoverAviary figure "
+          f"({'meets' if worst >= target else 'below'} the {target:.0f} target)")
     return 0
 
 

@@ -319,10 +319,10 @@ class AttackSchedule:
 
     def _compiled(self) -> list[tuple]:
         """Per-spec constants for :meth:`evaluate_fast`, ordered by sensor (rebuilt when ``specs`` changes)."""
-        key = tuple(map(id, self.specs))
-        if getattr(self, "_plan_key", None) != key:
+        specs = self.specs
+        if specs != getattr(self, "_plan_specs", None):  # (list == checks identity first: cheap)
             plan = []
-            for s in self.specs:
+            for s in specs:
                 if s.sensor == "gps":
                     dx, dy, dz = s.direction
                     n = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -336,7 +336,7 @@ class AttackSchedule:
                     code, k = (_MAG if s.sensor == "mag" else _FLOW), None
                 plan.append((s.start, s.start + s.duration, s.sensor, code, s, k))
             plan.sort(key=lambda e: SENSORS.index(e[2]))  # stable: same-sensor specs keep their order
-            self._plan, self._plan_key = plan, key  # the plan holds the specs, so their ids stay unique
+            self._plan, self._plan_specs = plan, list(specs)
         return self._plan
 
     def _random(self, s: AttackSpec, tau: float) -> float:

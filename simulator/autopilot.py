@@ -70,27 +70,17 @@ _ZERO3 = (0.0, 0.0, 0.0)
 
 def _finite_or_zero(v) -> tuple[float, float, float]:
     """``np.nan_to_num`` of a 3-vector as floats: NaN -> 0, +-inf -> +-largest float."""
-    out = []
-    for x in (v.tolist() if isinstance(v, np.ndarray) else v):
-        x = float(x)
-        if x != x:
-            x = 0.0
-        elif x == math.inf:
-            x = _MAX_FLOAT
-        elif x == -math.inf:
-            x = -_MAX_FLOAT
-        out.append(x)
-    return out[0], out[1], out[2]
+    if v is _ZERO3:
+        return v
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else (float(c) for c in v)
+    if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
+        return x, y, z
+    return tuple(0.0 if c != c else (c if math.isfinite(c) else math.copysign(_MAX_FLOAT, c)) for c in (x, y, z))
 
 
 def _floats3(v) -> tuple[float, float, float]:
     x, y, z = v.tolist() if isinstance(v, np.ndarray) else (float(c) for c in v)
     return x, y, z
-
-
-def _clip(x: float, lo: float, hi: float) -> float:
-    """np.clip for one float (NaN passes through)."""
-    return lo if x < lo else (hi if x > hi else x)
 
 
 _OFFBOARD, _TAKEOFF = Mode.OFFBOARD, Mode.TAKEOFF  # (module constants: enum attribute lookups are slow)
@@ -365,7 +355,10 @@ class Autopilot:
         vx, vy, vz = e.out_vel
         rx, ry, rz = vsx - vx, vsy - vy, vsz - vz
         ix, iy, iz = self._vel_int
-        ix, iy, iz = _clip(ix + rx * dt, -3.0, 3.0), _clip(iy + ry * dt, -3.0, 3.0), _clip(iz + rz * dt, -3.0, 3.0)
+        ix, iy, iz = ix + rx * dt, iy + ry * dt, iz + rz * dt
+        ix = -3.0 if ix < -3.0 else (3.0 if ix > 3.0 else ix)  # np.clip: a NaN passes
+        iy = -3.0 if iy < -3.0 else (3.0 if iy > 3.0 else iy)
+        iz = -3.0 if iz < -3.0 else (3.0 if iz > 3.0 else iz)
         self._vel_int = (ix, iy, iz)
         qx, qy, qz = self._prev_vel
         dx, dy, dz = (vx - qx) / dt, (vy - qy) / dt, (vz - qz) / dt

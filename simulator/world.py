@@ -141,14 +141,17 @@ class Simulation:
         ap, est, clean_est, ctrl = self.autopilot, self.estimator, self._clean_estimator, self._control_est
         dt, t = self.dt, self.time
         on_arming = schedule.reference == "arming"
-        every_step = any(s.sensor == "gyro" or s.sensor == "accel" for s in schedule.specs)
+        attacked_sensors = {s.sensor for s in schedule.specs}
+        every_step = "gyro" in attacked_sensors or "accel" in attacked_sensors
+        on_gps, on_mag, on_flow = ("gps" in attacked_sensors), ("mag" in attacked_sensors), ("flow" in attacked_sensors)
         raw_attack: RawAttack | None = None
         attacked = sensors.raw
         last = n - 1
         for i in range(n):
             clean = sensors.sample_fast(phys.pos, phys.vel, phys.acc, phys.rot, phys.rates, phys.on_ground)
             attacked, raw_attack = clean, None
-            if schedule.specs and (every_step or i == last or clean.new_gps or clean.new_mag or clean.new_flow):
+            if schedule.specs and (every_step or i == last or (on_gps and clean.new_gps)
+                                   or (on_mag and clean.new_mag) or (on_flow and clean.new_flow)):
                 if on_arming:  # the schedule's clock, as attack_time()
                     ta = None if ap.arm_time is None else ap.time - ap.arm_time
                 else:
