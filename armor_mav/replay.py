@@ -16,6 +16,7 @@ import numpy as np
 from armor_mav.flightlog import FlightData, read_flight
 
 DETECT_SLACK_S = 2.0  # an alert this long after an attack's announced end still counts as detecting it
+PATH_STEP_M = 0.25
 
 
 def _arr(values: Any) -> np.ndarray:
@@ -49,6 +50,20 @@ class Flight:
         if len(wall) < 2:
             return float("nan")
         return float(np.interp(log_time_ns, wall, boot))
+
+
+def path_length(points: np.ndarray, step: float = PATH_STEP_M) -> float:
+    """Length of a path, counting a move only once it exceeds ``step`` metres (so sensor noise on a
+    hovering vehicle does not add up to metres of flight)."""
+    pts = points[np.all(np.isfinite(points), axis=1)]
+    if len(pts) < 2:
+        return 0.0
+    total, anchor = 0.0, pts[0]
+    for p in pts[1:]:
+        d = float(np.linalg.norm(p - anchor))
+        if d >= step:
+            total, anchor = total + d, p
+    return total + float(np.linalg.norm(pts[-1] - anchor))
 
 
 def load(path: str | Path) -> Flight:
@@ -103,9 +118,7 @@ def summarize(fl: Flight) -> dict[str, Any]:
         s["read_stopped"] = fl.data.error
     if len(fl.t):
         s["duration_s"] = float(fl.t[-1] - fl.t[0])
-        good = np.all(np.isfinite(fl.pos), axis=1)
-        p = fl.pos[good]
-        s["path_length_m"] = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else 0.0
+        s["path_length_m"] = path_length(fl.pos)
         s["goal"] = fl.goal[-1].tolist()
         s["final_error_est_m"] = float(np.linalg.norm(fl.pos[-1] - fl.goal[-1]))
         s["safety_holds"] = int(sum(1 for r in fl.ticks if not r.get("ok", True)))
@@ -115,7 +128,7 @@ def summarize(fl: Flight) -> dict[str, Any]:
     if len(fl.truth_pos):
         tp = fl.truth_pos[np.all(np.isfinite(fl.truth_pos), axis=1)]
         if len(tp):
-            s["true_path_length_m"] = float(np.sum(np.linalg.norm(np.diff(tp, axis=0), axis=1)))
+            s["true_path_length_m"] = path_length(tp)
             if len(fl.t):
                 s["final_error_true_m"] = float(np.linalg.norm(tp[-1] - fl.goal[-1]))
     al = alerts(fl)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import tomllib
 from pathlib import Path
 
@@ -21,7 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pymavlink connection string: udpin:HOST:PORT (default udpin:127.0.0.1:14540, PX4's "
                         "offboard link), udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyACM0,921600")
     p.add_argument("--sysid", type=int, help="fly this autopilot system id (default: the first one heard)")
-    p.add_argument("--controller", default="pid", help="controller name (armor, baseline-rl, rarl, hrp, pid)")
+    p.add_argument("--controller", default="pid", help="controller name (armor, baseline-rl, rarl, hrp, pid, ...)")
+    p.add_argument("--weights-dir", help="load learned controllers' weights from here instead of the package")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--goal", help="goal N,E,D in local NED metres (D negative is up), default 0,0,-5")
     g.add_argument("--mission", help="TOML or JSON file: waypoints = [[N,E,D], ...], optional acceptance_radius")
@@ -34,6 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fence-radius", type=float, default=100.0, help="geofence radius around the origin (m)")
     p.add_argument("--fence-alt", type=float, default=60.0, help="geofence ceiling (m)")
     p.add_argument("--discover-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
+    p.add_argument("--realtime", action="store_true", help="run at real-time priority (SCHED_FIFO) if allowed")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
 
@@ -87,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--rate {rate} out of range (2..200 Hz; PX4 needs more than 2 Hz)")
     if args.takeoff is not None and not 0.5 <= args.takeoff <= 100.0:
         raise ValueError(f"--takeoff {args.takeoff} out of range (0.5..100 m)")
-    ctrl = load(args.controller)
+    ctrl = load(args.controller, args.weights_dir)
     if args.sysid is not None and not 1 <= args.sysid <= 255:
         raise ValueError(f"--sysid {args.sysid} out of range (1..255)")
     cfg = DaemonConfig(url=url, controller=args.controller, sysid=args.sysid, waypoints=waypoints,
@@ -97,6 +100,12 @@ def run(args: argparse.Namespace) -> int:
                        discover_timeout_s=args.discover_timeout,
                        safety=SafetyConfig(fence_radius=args.fence_radius, fence_max_alt=args.fence_alt),
                        verbose=not args.quiet)
-    code, summary = run_daemon(cfg, ctrl, describe(ctrl, args.controller))
+    if args.realtime:
+        from armor_mav.daemon.service import realtime_priority
+
+        msg = realtime_priority()
+        if not args.quiet:
+            print(f"[armor] {msg}", file=sys.stderr)
+    code, summary = run_daemon(cfg, ctrl, describe(args.controller, args.weights_dir))
     print(json.dumps(summary))
     return code

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -12,6 +13,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", metavar="PNG", help="write a figure: top view, altitude, attack probabilities, sigma")
     p.add_argument("--controller", help="re-run this controller open loop over the recorded observations "
                                         "('flown' = the one that flew)")
+    p.add_argument("--weights-dir", help="weights for --controller (default: the package's)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
 
@@ -27,7 +29,11 @@ def run(args: argparse.Namespace) -> int:
         name = fl.controller if args.controller == "flown" else args.controller
         if not name:
             raise ValueError("the log does not say which controller flew; name one with --controller")
-        r = replay.rerun(fl, load(name))
+        wdir = args.weights_dir
+        flown_file = fl.data.metadata.get("flight", {}).get("weights_file")
+        if wdir is None and name == fl.controller and flown_file and Path(flown_file).is_file():
+            wdir = Path(flown_file).parent  # the weights that flew
+        r = replay.rerun(fl, load(name, wdir))
         r.pop("actions")
         r["controller"] = name
         r["same_as_flown"] = name == fl.controller

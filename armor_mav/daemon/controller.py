@@ -1,50 +1,65 @@
-"""Controllers for the daemon: the shipped ones from ``armor_mav.controllers`` by name.
+"""Controllers for the daemon: the shipped ones from :mod:`armor_mav.controllers`, by name.
 
-A controller has ``reset()`` and ``act(obs) -> (action, info)``; ``info`` may carry
-``mu``, ``sigma`` and ``attack_probs``. It must be deterministic: the same observations
-after a reset give the same actions (the replay re-run relies on it).
+A controller has ``reset()`` and ``act(obs) -> (action, info)``; ``info`` may carry ``mu``,
+``sigma`` and ``attack_probs``. It must be deterministic: the same observations after a reset
+give the same actions (the replay re-run relies on it), so torch runs on one thread.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from armor_mav.observation import action_towards
+from armor_mav.observation import ATTACK_CLASSES
 
 
-class GoalPid:
-    """The plain autopilot's choice: a setpoint straight towards the goal."""
+def load(name: str, weights_dir: str | Path | None = None) -> Any:
+    """The controller called ``name``; ValueError with a one-line message when it cannot be loaded."""
+    import torch
 
-    name = "pid"
+    from armor_mav.controllers import NAMES, load_controller
 
-    def reset(self) -> None:
-        pass
+    torch.set_num_threads(1)
+    if name not in NAMES:
+        raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(NAMES)}")
+    ctrl = load_controller(name, weights_dir)
+    if getattr(ctrl, "needs_privileged", False):
+        raise ValueError(f"controller {name!r} needs the simulator's privileged state and cannot fly a vehicle")
+    return ctrl
 
-    def act(self, obs: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        return action_towards(obs), {}
 
+def describe(name: str, weights_dir: str | Path | None = None) -> dict[str, Any]:
+    """Flight-log metadata about a controller: its name and, for learned ones, the weights record."""
+    from armor_mav.controllers import weight_path
 
-def load(name: str) -> Any:
-    """The controller called ``name``; ValueError/FileNotFoundError with a clear message otherwise."""
+    out: dict[str, Any] = {"controller": name}
     try:
-        from armor_mav.controllers import load_controller
-    except ImportError:
-        load_controller = None
-    if load_controller is not None:
-        return load_controller(name)
-    if name == "pid":
-        return GoalPid()
-    raise ValueError(f"unknown controller {name!r} (available: pid)")
+        path = weight_path(name, weights_dir)
+    except KeyError:
+        return out  # pid: no weights
+    out["weights_file"] = str(path)
+    if path.is_file():
+        out["weights_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    rec = path.with_suffix(".json")
+    if rec.is_file():
+        try:
+            out["weights_record"] = json.loads(rec.read_text())
+        except ValueError:
+            pass
+    return out
 
 
-def describe(ctrl: Any, name: str) -> dict[str, Any]:
-    """Metadata about a controller for the flight log (name, weights record when it has one)."""
-    out: dict[str, Any] = {"controller": name, "class": type(ctrl).__name__}
-    for attr in ("record", "weights_record", "weights", "info"):
-        v = getattr(ctrl, attr, None)
-        if isinstance(v, (dict, str)):
-            out["weights_record"] = v
-            break
+def plain_info(info: dict[str, Any]) -> dict[str, Any]:
+    """Controller info as JSON-ready values; ``attack_probs`` as a list in ATTACK_CLASSES order."""
+    out: dict[str, Any] = {}
+    for k, v in info.items():
+        if k == "attack_probs" and isinstance(v, dict):
+            v = [float(v.get(c, float("nan"))) for c in ATTACK_CLASSES]
+        elif isinstance(v, (np.ndarray, np.generic)) or hasattr(v, "numpy"):
+            v = np.asarray(v).tolist()
+        out[k] = v
     return out

@@ -16,7 +16,9 @@ someone else: the daemon stops commanding at once and never switches back).
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
+import os
 import signal
 import sys
 import time
@@ -30,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from armor_mav import __version__
 from armor_mav.daemon import link as lk
 from armor_mav.daemon.alerts import AlertConfig, AttackDetector
+from armor_mav.daemon.controller import plain_info
 from armor_mav.daemon.safety import SafetyConfig, SafetyLayer
 from armor_mav.daemon.telemetry import Telemetry, ned_from_geodetic
 from armor_mav.flightlog import LOG_ERROR, LOG_INFO, LOG_WARNING, FlightLog, flight_filename
@@ -388,6 +391,7 @@ class Daemon:
                 self.log.write("/armor/safety", {"reason": verdict.reason, "hold": verdict.setpoint.tolist()})
         self._last_reason = verdict.reason
         t_s = lp.time_boot_ms / 1000.0
+        info = plain_info(info)
         probs, sigma = info.get("attack_probs"), info.get("sigma")
         for a in self.detector.update(t_s, probs, sigma):
             self.alerts.append(a)
@@ -401,8 +405,7 @@ class Daemon:
                    "sent": verdict.setpoint.tolist(), "ok": verdict.ok, "reason": verdict.reason,
                    "compute_us": compute_s * 1e6, "latency_us": latency_us,
                    "alerts_active": sorted(self.detector.active)}
-            for k, v in info.items():
-                rec[k] = np.asarray(v).tolist() if hasattr(v, "__len__") or isinstance(v, np.generic) else v
+            rec.update(info)
             self.log.write("/armor/tick", rec)
             if att is not None:
                 self.log.pose(pos, (att.roll, att.pitch, att.yaw))
@@ -607,6 +610,8 @@ class Daemon:
         if polled:
             tasks.append(asyncio.create_task(self._poll_loop()))
         code, reason = EXIT_OK, "done"
+        gc.collect()
+        gc.freeze()  # start-up objects (torch, models) leave the collector's view: shorter GC pauses
         try:
             await self._mission()
         except Stop as s:
@@ -648,6 +653,15 @@ class Daemon:
             self.log.metadata("result", self.summary)
             self.log.close()
         self.link.close()
+
+
+def realtime_priority(priority: int = 20) -> str:
+    """Ask the OS for SCHED_FIFO (as PX4 and MAVROS run on Linux); returns what happened."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO priority {priority}"
+    except (AttributeError, OSError, PermissionError) as e:
+        return f"normal priority (SCHED_FIFO refused: {e})"
 
 
 def run_daemon(cfg: DaemonConfig, controller: Any, controller_meta: dict[str, Any] | None = None) -> tuple[int, dict]:

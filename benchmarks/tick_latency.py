@@ -1,0 +1,186 @@
+"""Tick latency of ``armor-mav connect``: telemetry received -> setpoint sent, and CPU use.
+
+Flies the real ``armor-mav sitl`` (a subprocess, real time) with the daemon running in this
+process, pinned to one core, torch on one thread, the controller keeping its 200-step history.
+Latency is measured inside the daemon from the moment the datagram that completes a tick
+(LOCAL_POSITION_NED + ATTITUDE of one instant) is read off the socket to the return of the
+``sendto`` that carries the setpoint. References measured in the same run:
+
+* ``send``: bare pymavlink encode + sendto of SET_POSITION_TARGET_LOCAL_NED to a receiver
+  process blocked in recv, at the control rate (what any daemon pays to get a setpoint out);
+* ``act``: the controller alone at the control rate.
+
+    .venv/bin/python benchmarks/tick_latency.py [--controller armor] [--seconds 20] [--weights-dir DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import resource
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from armor_mav.daemon.controller import load  # noqa: E402
+from armor_mav.daemon.link import Link, parse_url  # noqa: E402
+from armor_mav.daemon.service import ACTIVE, Daemon, DaemonConfig, realtime_priority  # noqa: E402
+from armor_mav.observation import CONTROL_HZ, HISTORY_LEN  # noqa: E402
+
+RECEIVER = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM); s.bind(("127.0.0.1", 0))
+print(s.getsockname()[1], flush=True)
+while True:
+    s.recv(512)
+"""
+
+
+def pct(x) -> tuple[float, float]:
+    a = np.asarray(x, dtype=float)
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def free_ports(n: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def pin(core: int) -> str:
+    try:
+        os.sched_setaffinity(0, {core})
+        return f"pinned to core {core}"
+    except (AttributeError, OSError):
+        return "not pinned"
+
+
+def ref_send(n: int) -> list[float]:
+    """Bare pymavlink encode + send to a receiver process, at the control rate."""
+    rx = subprocess.Popen([sys.executable, "-c", RECEIVER], stdout=subprocess.PIPE, text=True)
+    port = int(rx.stdout.readline())
+    link = Link(parse_url(f"udpout:127.0.0.1:{port}"))
+    out = []
+    for i in tqdm(range(n), desc="reference: encode+send", leave=False):
+        t = time.perf_counter()
+        link.send(link.mav.set_position_target_local_ned_encode(i, 1, 1, 1, 2552, 1.0, 2.0, -3.0,
+                                                                0, 0, 0, 0, 0, 0, 0.0, 0))
+        out.append((time.perf_counter() - t) * 1e6)
+        time.sleep(1.0 / CONTROL_HZ)
+    link.close()
+    rx.kill()
+    rx.wait()
+    return out
+
+
+def ref_act(ctrl, n: int) -> list[float]:
+    """The controller alone at the control rate, after filling its history."""
+    rng = np.random.default_rng(0)
+    ctrl.reset()
+    for _ in range(HISTORY_LEN):
+        ctrl.act(rng.normal(size=12).astype(np.float32))
+    out = []
+    for _ in tqdm(range(n), desc="reference: controller.act", leave=False):
+        o = rng.normal(size=12).astype(np.float32)
+        t = time.perf_counter()
+        ctrl.act(o)
+        out.append((time.perf_counter() - t) * 1e6)
+        time.sleep(1.0 / CONTROL_HZ)
+    return out
+
+
+def fly(ctrl, name: str, seconds: float, log_dir: Path) -> dict:
+    bind, remote = free_ports(2)
+    sitl = subprocess.Popen([sys.executable, "-m", "armor_mav.cli", "sitl", "--api-link", f"{bind}:{remote}",
+                             "--gcs-link", "off", "--quiet"], cwd=REPO, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, preexec_fn=lambda: _pin_child(1))
+    cfg = DaemonConfig(url=parse_url(f"udpin:127.0.0.1:{remote}"), controller=name, waypoints=[(15.0, 5.0, -5.0)],
+                       takeoff_alt=3.0, log_dir=log_dir, verbose=False)
+    d = Daemon(cfg, ctrl)
+    usage: dict = {}
+
+    async def measure() -> None:
+        while d.phase != ACTIVE and d.stop_request is None:
+            await asyncio.sleep(0.02)
+        r0, w0, n0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic(), d.ticks
+        with tqdm(total=int(seconds), desc=f"flying {name}", unit="s", leave=False) as bar:
+            for _ in range(int(seconds)):
+                await asyncio.sleep(1.0)
+                bar.update(1)
+        r1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic()
+        usage.update(cpu_s=(r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime), wall_s=w1 - w0,
+                     ticks=d.ticks - n0, first_tick=n0)
+        d.request_stop(0, "benchmark done")
+
+    async def main() -> int:
+        task = asyncio.create_task(measure())
+        code = await d.run()
+        task.cancel()
+        return code
+
+    try:
+        code = asyncio.run(main())
+    finally:
+        sitl.terminate()
+        sitl.wait(10)
+    if code != 0:
+        raise SystemExit(f"flight failed: {d.summary}")
+    lat = d.latencies_us[usage["first_tick"]:usage["first_tick"] + usage["ticks"]]
+    return {"latency": lat, **usage}
+
+
+def _pin_child(core: int) -> None:
+    try:
+        if os.cpu_count() and os.cpu_count() > 1:
+            os.sched_setaffinity(0, {core})
+    except OSError:
+        pass
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--controller", default="armor")
+    ap.add_argument("--weights-dir")
+    ap.add_argument("--seconds", type=float, default=20.0, help="seconds of offboard flight measured")
+    ap.add_argument("--realtime", action="store_true", help="run the daemon at SCHED_FIFO priority")
+    ap.add_argument("--log-dir", default="/tmp/armor-bench-logs")
+    args = ap.parse_args()
+    where = pin(0)
+    if args.realtime:
+        where += ", " + realtime_priority()
+    ctrl = load(args.controller, args.weights_dir)
+    n_ref = int(min(args.seconds, 10) * CONTROL_HZ)
+    send = ref_send(n_ref)
+    act = ref_act(ctrl, n_ref)
+    f = fly(ctrl, args.controller, args.seconds, Path(args.log_dir))
+    s50, s99 = pct(send)
+    a50, a99 = pct(act)
+    t50, t99 = pct(f["latency"])
+    rate = f["ticks"] / f["wall_s"]
+    print(f"daemon {where}, torch 1 thread, controller {args.controller} (history {HISTORY_LEN}), "
+          f"{f['ticks']} ticks at {rate:.1f} Hz against armor-mav sitl (real time)")
+    print(f"{'':28s}{'p50 us':>10s}{'p99 us':>10s}")
+    print(f"{'reference: encode+send':28s}{s50:10.0f}{s99:10.0f}")
+    print(f"{'reference: controller.act':28s}{a50:10.0f}{a99:10.0f}")
+    print(f"{'tick: telemetry -> setpoint':28s}{t50:10.0f}{t99:10.0f}")
+    print(f"tick / (send + act): p50 {t50 / (s50 + a50):.2f}x, p99 {t99 / (s99 + a99):.2f}x; "
+          f"target p99 <= 2000 us: {'met' if t99 <= 2000 else 'NOT met'}")
+    print(f"daemon CPU at {rate:.0f} Hz: {100 * f['cpu_s'] / f['wall_s']:.1f}% of one core "
+          "(control, MAVLink parsing of all streams, MCAP logging)")
+
+
+if __name__ == "__main__":
+    main()
