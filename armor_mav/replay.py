@@ -128,7 +128,9 @@ def summarize(fl: Flight) -> dict[str, Any]:
     if len(fl.truth_pos):
         tp = fl.truth_pos[np.all(np.isfinite(fl.truth_pos), axis=1)]
         if len(tp):
-            s["true_path_length_m"] = path_length(tp)
+            if len(fl.t):  # over the same (controlled) part of the flight as the estimate
+                inside = (fl.truth_t >= fl.t[0]) & (fl.truth_t <= fl.t[-1])
+                s["true_path_length_m"] = path_length(fl.truth_pos[inside])
             if len(fl.t):
                 s["final_error_true_m"] = float(np.linalg.norm(tp[-1] - fl.goal[-1]))
     al = alerts(fl)

@@ -73,6 +73,7 @@ class DaemonConfig:
     land_at_end: bool = False
     heartbeat_timeout_s: float = 3.0
     discover_timeout_s: float = 30.0
+    telemetry_timeout_s: float = 10.0
     prestream_s: float = 0.5  # autopilot time of hold setpoints before asking for OFFBOARD
     mode_timeout_s: float = 5.0
     takeoff_timeout_s: float = 60.0
@@ -284,8 +285,7 @@ class Daemon:
         target_ok = getattr(m, "target_system", 0) in (0, self.link.mav.srcSystem) and \
             getattr(m, "target_component", 0) in (0, lk.COMP_ID)
         if m.tc1 == 0 and target_ok:
-            self.send(self.link.mav.timesync_encode(self._clock_ns(), m.ts1, m.get_srcSystem(),
-                                                    m.get_srcComponent()))
+            self.send(self.link.mav.timesync_encode(self._clock_ns(), m.ts1))
         elif m.tc1 != 0 and m.ts1 == self._timesync_sent:
             now = self._clock_ns()
             rtt = now - m.ts1
@@ -443,7 +443,7 @@ class Daemon:
                                                      mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
             if self.tm.sysid is not None:
                 self._timesync_sent = self._clock_ns()
-                self.send(self.link.mav.timesync_encode(0, self._timesync_sent, self.tm.sysid, lk.AUTOPILOT_COMP_ID))
+                self.send(self.link.mav.timesync_encode(0, self._timesync_sent))
             await asyncio.sleep(1.0)
 
     async def _watchdog_loop(self) -> None:
@@ -540,7 +540,7 @@ class Daemon:
                           "an autopilot heartbeat", EXIT_REFUSED)
         self.set_phase(SETUP)
         self._request_streams()
-        await self._until(lambda: self.tm.local is not None and self.tm.attitude is not None, 10.0,
+        await self._until(lambda: self.tm.local is not None and self.tm.attitude is not None, cfg.telemetry_timeout_s,
                           "LOCAL_POSITION_NED and ATTITUDE telemetry", EXIT_REFUSED)
         if not self.tm.in_air():
             if cfg.takeoff_alt is None:
@@ -606,9 +606,8 @@ class Daemon:
                 loop.add_signal_handler(sig, self.request_stop, EXIT_OK, f"stopped by {name}")
             except (NotImplementedError, RuntimeError, ValueError):
                 pass
-        tasks = [asyncio.create_task(self._heartbeat_loop()), asyncio.create_task(self._watchdog_loop())]
-        if polled:
-            tasks.append(asyncio.create_task(self._poll_loop()))
+        loops = [self._heartbeat_loop(), self._watchdog_loop()] + ([self._poll_loop()] if polled else [])
+        tasks = [asyncio.create_task(self._supervised(c)) for c in loops]
         code, reason = EXIT_OK, "done"
         gc.collect()
         gc.freeze()  # start-up objects (torch, models) leave the collector's view: shorter GC pauses
@@ -636,6 +635,16 @@ class Daemon:
         self.say(f"exit {code}: {reason}")
         self._close(code, reason)
         return code
+
+    async def _supervised(self, loop_coro) -> None:
+        """Run a background loop; if it ever fails, that is an internal error: stop and hand back."""
+        try:
+            await loop_coro
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:
+            self.internal_error = f"{type(e).__name__}: {e}"
+            self.request_stop(EXIT_ERROR, f"internal error: {self.internal_error}")
 
     async def _poll_loop(self) -> None:
         while True:
