@@ -117,6 +117,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.seconds <= 0 or args.repeats < 1:
         print("error: --seconds must be > 0 and --repeats >= 1", file=sys.stderr)
         return 2
+    policies, attacks = args.policies.split(","), args.attacks.split(",")
+    bad = [x for x in policies if x not in ("random", "towards")]
+    if bad:
+        print(f"error: unknown policy {bad[0]!r} (use random, towards)", file=sys.stderr)
+        return 2
+    from training.env import parse_attack
+
+    try:
+        for attack in attacks:
+            parse_attack(_attack_arg(attack))
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     try:
         import torch
 
@@ -135,11 +148,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{HOVER_AVIARY_PID_QUOTED:.0f} steps/s; target {TARGET_FACTOR:g}x = {target:.0f} steps/s")
     print(f"{'attack':>10} {'policy':>8} {'steps/s':>8} {'env/bare':>9} {'vs quoted':>10} {'per CPU-s':>10}")
     worst = worst_cpu = float("inf")
-    for attack in args.attacks.split(","):
-        for policy in args.policies.split(","):
-            if policy not in ("random", "towards"):
-                print(f"error: unknown policy {policy!r}", file=sys.stderr)
-                return 2
+    for attack in attacks:
+        for policy in policies:
             rate, cpu = best([whole_env(_attack_arg(attack), policy, args.seconds, seed=k)
                               for k in range(args.repeats)])
             worst, worst_cpu = min(worst, rate), min(worst_cpu, cpu)

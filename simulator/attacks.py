@@ -251,6 +251,8 @@ class AttackSchedule:
         self.specs: list[AttackSpec] = list(specs)
         self.reference = reference
         self._rand_cache: dict[tuple[int, int], tuple[float, float]] = {}
+        self._plan: list[tuple] = []
+        self._plan_specs: list[AttackSpec] = []
 
     def add(self, spec: AttackSpec) -> None:
         self.specs.append(spec)
@@ -278,7 +280,8 @@ class AttackSchedule:
         st = None
         names: list[str] = []
         first = last = 0.0
-        for start, end, sensor, code, s, k in self._compiled():
+        plan = self._plan if self.specs == self._plan_specs else self._compiled()
+        for start, end, sensor, code, s, k in plan:
             if not start <= t < end:
                 continue
             if st is None:
@@ -320,7 +323,7 @@ class AttackSchedule:
     def _compiled(self) -> list[tuple]:
         """Per-spec constants for :meth:`evaluate_fast`, ordered by sensor (rebuilt when ``specs`` changes)."""
         specs = self.specs
-        if specs != getattr(self, "_plan_specs", None):  # (list == checks identity first: cheap)
+        if specs != self._plan_specs:  # (list == checks identity first: cheap)
             plan = []
             for s in specs:
                 if s.sensor == "gps":
