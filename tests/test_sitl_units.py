@@ -160,3 +160,24 @@ def test_announcer_reports_each_start_and_end_once():
     a.update(sched, 4.5)
     sched.stop("mag", 5.0)
     assert [(k, s.sensor) for k, s in a.update(sched, 5.0)] == [("end", "mag")]
+
+
+def test_fast_framing_is_byte_identical_to_pymavlink():
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from simulator.sitl.link import frame_crc, pack_template
+
+    ref = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    msgs = [mavlink.MAVLink_attitude_message(1234, 0.1, -0.2, 3.0, 0.0, 0.0, 0.0),
+            mavlink.MAVLink_statustext_message(6, b"ATTACK START gps", 0, 0),
+            mavlink.MAVLink_debug_float_array_message(5, b"ATK_STATE", 1, [1.0] + [0.0] * 57),
+            mavlink.MAVLink_heartbeat_message(2, 12, 29, 50593792, 3, 3)]
+    for seq, m in enumerate(msgs, start=7):
+        ref.seq = seq
+        want = m.pack(ref)
+        frame = bytearray(pack_template(m))
+        frame[4] = seq
+        crc = frame_crc(frame, m.crc_extra)
+        frame[-2:] = bytes((crc & 0xFF, crc >> 8))
+        assert bytes(frame) == want
+        assert ref.decode(bytearray(frame)).get_type() == m.get_type()

@@ -8,12 +8,43 @@ stream intervals (SET_MESSAGE_INTERVAL applies per link) and its own parser.
 from __future__ import annotations
 
 import socket
+import struct
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
 LOCALHOST = "127.0.0.1"
 PROFILES = ("onboard", "normal")
+MAX_DATAGRAM = 1400  # bytes; MAVSDK reads datagrams into a 2 kB buffer
+_HEADER = struct.Struct("<BBBBBBBHB")
+try:  # the C CRC that pymavlink itself uses when it is installed
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover
+    _mcrf4xx = None
+
+
+def _payload_only(mav, crc_extra, payload, force_mavlink1=False) -> bytes:
+    return payload
+
+
+def pack_template(msg: mavlink.MAVLink_message) -> bytes:
+    """MAVLink 2 frame from 1/1 with seq 0 and no CRC yet; :meth:`UdpLink.queue_frame` fills both.
+
+    pymavlink's generated ``pack`` serialises the fields and hands the payload to ``_pack``; we take
+    the payload there and frame it ourselves (trailing zeros dropped, as MAVLink 2 requires).
+    """
+    msg._pack = _payload_only  # instance attribute: only this message object is affected
+    payload = msg.pack(None).rstrip(b"\0") or b"\0"
+    mid = msg.get_msgId()  # (not msg.id: STATUSTEXT has a field called id)
+    return _HEADER.pack(0xFD, len(payload), 0, 0, 0, 1, 1, mid & 0xFFFF, mid >> 16) + payload + b"\0\0"
+
+
+def frame_crc(frame: bytes | bytearray, crc_extra: int) -> int:
+    """X.25 CRC of a MAVLink frame (header after the magic byte, payload, then crc_extra)."""
+    data = bytes(frame[1:-2]) + bytes((crc_extra,))
+    if _mcrf4xx is not None:
+        return _mcrf4xx(data, 0xFFFF)
+    return mavlink.x25crc(data).crc
 
 
 @dataclass(frozen=True)
@@ -56,8 +87,8 @@ class UdpLink:
         self.sock.setblocking(False)
         self.remote = (LOCALHOST, spec.remote_port)
         self.last_sender: tuple[str, int] | None = None
-        self.mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-        self.mav.robust_parsing = True
+        self.seq = 0
+        self._out: list[bytearray] = []
         self.parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         self.parser.robust_parsing = True
         self.sent = 0
@@ -68,14 +99,38 @@ class UdpLink:
         return self.sock.fileno()
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        for addr in self.destinations():
-            try:
-                self.sock.sendto(buf, addr)
-            except OSError:
-                pass  # nobody listening (ICMP unreachable) or a full buffer: UDP drops, as on a radio
+        """Queue one message (sent at the next :meth:`flush`)."""
+        self.queue_frame(pack_template(msg), msg.crc_extra)
+
+    def queue_frame(self, template: bytes, crc_extra: int) -> None:
+        """Queue a frame packed by :func:`pack_template`, with this link's sequence number and CRC."""
+        frame = bytearray(template)
+        frame[4] = self.seq
+        self.seq = (self.seq + 1) & 0xFF
+        crc = frame_crc(frame, crc_extra)
+        frame[-2] = crc & 0xFF
+        frame[-1] = crc >> 8
+        self._out.append(frame)
         self.sent += 1
+
+    def flush(self) -> None:
+        """Send the queued frames, several per datagram (as PX4 does), each datagram at most ``MAX_DATAGRAM``."""
+        if not self._out:
+            return
+        datagrams, cur = [], bytearray()
+        for f in self._out:
+            if cur and len(cur) + len(f) > MAX_DATAGRAM:
+                datagrams.append(cur)
+                cur = bytearray()
+            cur += f
+        datagrams.append(cur)
+        self._out.clear()
+        for addr in self.destinations():
+            for d in datagrams:
+                try:
+                    self.sock.sendto(d, addr)
+                except OSError:
+                    pass  # nobody listening (ICMP unreachable) or a full buffer: UDP drops, as on a radio
 
     def destinations(self) -> tuple[tuple[str, int], ...]:
         if self.last_sender is None or self.last_sender == self.remote:
@@ -115,4 +170,5 @@ class UdpLink:
         return out
 
     def close(self) -> None:
+        self.flush()
         self.sock.close()

@@ -27,7 +27,7 @@ from simulator.autopilot import Mode
 from simulator.sitl.attack_control import AttackAnnouncer, describe
 from simulator.sitl.geo import GeoOrigin
 from simulator.sitl.handlers import Handlers
-from simulator.sitl.link import LinkSpec, UdpLink
+from simulator.sitl.link import LinkSpec, UdpLink, pack_template
 from simulator.sitl.params import ParamTable
 from simulator.sitl.telemetry import DEFAULT_RATES, TRUTH_MESSAGES, Telemetry
 from simulator.world import Simulation
@@ -139,15 +139,16 @@ class SitlServer:
 
     def _emit_due(self) -> None:
         t = self.sim.time + 0.5 * self.sim.dt
-        built: dict[str, M.MAVLink_message] = {}
+        built: dict[str, tuple[bytes, int]] = {}
         for i, (link, streams) in enumerate(zip(self.links, self.streams, strict=True)):
             for name, st in streams.items():
                 if st.due > t:
                     continue
-                msg = built.get(name)
-                if msg is None:
-                    msg = built[name] = self.telemetry.builders[name]()
-                link.send(msg)
+                packed = built.get(name)
+                if packed is None:
+                    msg = self.telemetry.builders[name]()
+                    packed = built[name] = (pack_template(msg), msg.crc_extra)
+                link.queue_frame(*packed)
                 st.due += st.interval
                 if st.due < t:  # fell behind (interval shorter than a chunk): do not burst
                     st.due = t + st.interval
@@ -158,17 +159,24 @@ class SitlServer:
         return min(st.due for streams in self.streams for st in streams.values())
 
     def send_all(self, msg: M.MAVLink_message) -> None:
+        packed = pack_template(msg)
         for link in self.links:
-            link.send(msg)
+            link.queue_frame(packed, msg.crc_extra)
+
+    def flush(self) -> None:
+        for link in self.links:
+            link.flush()
 
     def _heartbeat_now(self, only_stale: bool) -> None:
         now = time.monotonic()
-        msg = None
+        packed = None
         for i, link in enumerate(self.links):
             if only_stale and now - self._last_hb_wall[i] < 1.0:
                 continue
-            msg = msg or self.telemetry.heartbeat()
-            link.send(msg)
+            if packed is None:
+                msg = self.telemetry.heartbeat()
+                packed = (pack_template(msg), msg.crc_extra)
+            link.queue_frame(*packed)
             self._last_hb_wall[i] = now
 
     # ------------------------------------------------------------------ text
@@ -303,6 +311,7 @@ class SitlServer:
                 allowed = min(allowed, end_steps)
             if allowed > sim.steps:
                 self._poll(0.0)
+                self.flush()  # acks go out before the next chunk
                 to_due = self._next_due() - sim.time
                 n = min(allowed - sim.steps, cfg.max_chunk_steps, max(1, int(to_due / sim.dt + 0.5)))
                 sim.step(n)
@@ -311,8 +320,10 @@ class SitlServer:
                 self._after_chunk()
                 self._emit_due()
             else:
+                self.flush()
                 self._poll(self._wait_time(now, allowed))
             self._heartbeat_now(only_stale=True)
+            self.flush()
         self.stats["wall"] = time.monotonic() - self._start_wall
 
     def summary(self) -> str:
