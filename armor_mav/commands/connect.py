@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default 30, the contract's)")
     p.add_argument("--log-dir", default="logs", help="where flight logs (MCAP) go; '' disables logging")
     p.add_argument("--exit-at-goal", action="store_true", help="stop (and hand back) once the last goal is reached")
+    p.add_argument("--fly-for", type=float, metavar="S", help="stop (and hand back) after S seconds in control")
+    p.add_argument("--alert-threshold", type=float, default=0.6,
+                   help="attack probability that raises an alert once held for a second (default 0.6)")
     p.add_argument("--land-at-end", action="store_true", help="hand back in LAND instead of HOLD")
     p.add_argument("--acceptance-radius", type=float, default=None, help="metres from a waypoint that count as there")
     p.add_argument("--fence-radius", type=float, default=100.0, help="geofence radius around the origin (m)")
@@ -71,6 +74,7 @@ def load_mission(path: str) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    from armor_mav.daemon.alerts import AlertConfig
     from armor_mav.daemon.controller import describe, load
     from armor_mav.daemon.link import parse_url
     from armor_mav.daemon.safety import SafetyConfig
@@ -91,12 +95,17 @@ def run(args: argparse.Namespace) -> int:
     if args.takeoff is not None and not 0.5 <= args.takeoff <= 100.0:
         raise ValueError(f"--takeoff {args.takeoff} out of range (0.5..100 m)")
     ctrl = load(args.controller, args.weights_dir)
+    if not 0.0 < args.alert_threshold <= 1.0:
+        raise ValueError(f"--alert-threshold {args.alert_threshold} out of range (0..1]")
+    if args.fly_for is not None and args.fly_for <= 0:
+        raise ValueError("--fly-for must be positive")
     if args.sysid is not None and not 1 <= args.sysid <= 255:
         raise ValueError(f"--sysid {args.sysid} out of range (1..255)")
     cfg = DaemonConfig(url=url, controller=args.controller, sysid=args.sysid, waypoints=waypoints,
                        acceptance_radius=float(radius) if radius is not None else 1.0,
                        takeoff_alt=args.takeoff, rate_hz=rate, log_dir=Path(args.log_dir) if args.log_dir else None,
-                       exit_at_goal=args.exit_at_goal, land_at_end=args.land_at_end,
+                       exit_at_goal=args.exit_at_goal, land_at_end=args.land_at_end, fly_for_s=args.fly_for,
+                       alerts=AlertConfig(threshold=args.alert_threshold, clear=min(0.4, args.alert_threshold)),
                        discover_timeout_s=args.discover_timeout,
                        safety=SafetyConfig(fence_radius=args.fence_radius, fence_max_alt=args.fence_alt),
                        verbose=not args.quiet)

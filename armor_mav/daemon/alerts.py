@@ -26,9 +26,9 @@ ALERT_NAMES = {
 
 @dataclass(frozen=True)
 class AlertConfig:
-    threshold: float = 0.8
-    clear: float = 0.5
-    confirm_s: float = 0.5
+    threshold: float = 0.6
+    clear: float = 0.4
+    confirm_s: float = 1.0
     repeat_s: float = 10.0
     sigma_baseline_s: float = 3.0
 

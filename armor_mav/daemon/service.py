@@ -70,6 +70,7 @@ class DaemonConfig:
     rate_hz: float = CONTROL_HZ
     log_dir: Path | None = Path("logs")
     exit_at_goal: bool = False
+    fly_for_s: float | None = None  # stop after this long in control (autopilot clock)
     land_at_end: bool = False
     heartbeat_timeout_s: float = 3.0
     discover_timeout_s: float = 30.0
@@ -123,6 +124,7 @@ class Daemon:
         self._acks: dict[int, asyncio.Future] = {}
         self._last_setpoint_wall = 0.0
         self._settle_since: float | None = None
+        self._active_since: float | None = None
         self._stale_reported = False
         self._last_status = 0.0
         self._last_reason = ""
@@ -410,6 +412,10 @@ class Daemon:
             if att is not None:
                 self.log.pose(pos, (att.roll, att.pitch, att.yaw))
         self._progress(pos, t_s)
+        if self._active_since is None:
+            self._active_since = t_s
+        elif self.cfg.fly_for_s is not None and t_s - self._active_since >= self.cfg.fly_for_s:
+            self.request_stop(EXIT_OK, f"flew for {self.cfg.fly_for_s:g} s")
 
     def _progress(self, pos: np.ndarray, t_s: float) -> None:
         dist = float(np.linalg.norm(pos - self.goal))
