@@ -1,0 +1,19 @@
+# armor-mav: the SITL and the companion daemon in one image (CPU only).
+#   docker build -t armor-mav .
+#   docker run --rm armor-mav --help
+FROM python:3.11-slim
+
+ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+WORKDIR /app
+
+# pybullet and the rest install from wheels; torch comes from PyTorch's CPU index (no CUDA libraries)
+COPY pyproject.toml README.md ./
+COPY armor_mav armor_mav
+COPY simulator simulator
+COPY training training
+RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu . \
+ && armor-mav --version
+
+RUN mkdir -p /logs
+ENTRYPOINT ["armor-mav"]
+CMD ["--help"]
