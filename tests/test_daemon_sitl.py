@@ -6,6 +6,7 @@ import os
 import random
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -212,3 +213,35 @@ def test_bad_url_from_the_shell():
     p = subprocess.run([sys.executable, "-m", "armor_mav.cli", "connect", "udpout:127.0.0.1"], capture_output=True,
                        text=True, cwd=REPO, timeout=60)
     assert p.returncode == 2 and p.stderr.strip().count("\n") == 0 and "HOST:PORT" in p.stderr, p.stderr
+
+
+@pytest.mark.skipif(not (REPO / "armor_mav" / "weights" / "armor.pt").is_file(), reason="no shipped ARMOR weights")
+def test_armor_under_gps_spoof_alerts_and_arrives(tmp_path):
+    """MAV_CMD_INJECT_FAILURE (GPS, wrong) mid-flight: ARMOR raises the alert over MAVLink and still arrives."""
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3")
+    gcs = sitl.connect("gcs", source_system=255, source_component=190)
+    texts: list[str] = []
+    try:
+        one = struct.unpack("<f", struct.pack("<i", 1))[0]  # PX4 sends integers byte-wise in the float
+        gcs.mav.param_set_send(1, 1, b"SYS_FAILURE_EN", one, mavlink.MAV_PARAM_TYPE_INT32)
+        assert wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SYS_FAILURE_EN" and m.param_value == one, 5)
+        d = Daemon(sitl, tmp_path, "--controller", "armor", "--takeoff", "5", "--goal", "20,0,-5", "--fly-for", "30")
+        assert _wait_mode(gcs, OFFBOARD, 40), d.text()
+        ack = command(gcs, mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS, mavlink.FAILURE_TYPE_WRONG)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        deadline = time.monotonic() + 90
+        while d.proc.poll() is None and time.monotonic() < deadline:
+            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+            if m is not None:
+                texts.append(m.text)
+        assert d.wait(10) == 0, d.text()
+    finally:
+        gcs.close()
+        sitl.stop()
+    fl = replay.load(d.mcap())
+    s = replay.summarize(fl)
+    p_gps = max(r["attack_probs"][1] for r in fl.ticks)
+    assert any(t.startswith("ATTACK START gps") for t in texts), texts
+    assert any(t.startswith("ARMOR: GPS spoofing suspected (p=") for t in texts), (p_gps, texts)
+    assert s["attacks_detected"] == 1, s
+    assert s["final_error_true_m"] < 5.0, s
