@@ -87,8 +87,11 @@ def test_pid_flies_to_goal_through_garbage_and_logs(tmp_path):
     """Lockstep SITL + pid: arrives at the goal while fed garbage; the MCAP reads back and replays."""
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "2")
     stop, sent = threading.Event(), [0]
+    mission = tmp_path / "mission.toml"
+    mission.write_text("acceptance_radius = 0.8\nwaypoints = [[4.0, 0.0, -4.0], [8.0, 4.0, -4.0]]\n")
     try:
-        d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--goal", "8,4,-4", "--exit-at-goal")
+        d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--mission", str(mission),
+                   "--exit-at-goal")
         junk = threading.Thread(target=_garbage, args=(sitl.api_remote, stop, sent), daemon=True)
         deadline = time.monotonic() + 20
         while "autopilot found" not in d.text() and time.monotonic() < deadline:
@@ -119,6 +122,8 @@ def test_pid_flies_to_goal_through_garbage_and_logs(tmp_path):
     assert fd.metadata["result"]["bad_packets"] > 0
     # the stranger (system 77) never became our autopilot
     assert all(m.data["_src"][0] == 1 for m in fd.on("/mavlink/rx/COMMAND_ACK"))
+    assert [m.data["wp"] for m in fd.on("/armor/tick")][::-1].index(0) > 10  # flew waypoint 1, then 2
+    assert "waypoint 1 reached" in out
     tick = fd.on("/armor/tick")[-1].data
     assert len(tick["obs"]) == 12 and len(tick["action"]) == 3 and len(tick["setpoint"]) == 3
 
@@ -200,6 +205,8 @@ def test_sigterm_hands_back_in_land(tmp_path):
     (["connect", "--goal", "1,2"], "bad goal"),
     (["connect", "--mission", "/nonexistent/mission.toml"], "no such mission file"),
     (["connect", "--controller", "no-such-controller"], "controller"),
+    (["connect", "--controller", "armor", "--weights-dir", "/nonexistent-weights"], "does not exist"),
+    (["connect", "--rate", "1"], "--rate"),
 ])
 def test_bad_input_is_one_line_error(args, message, capsys):
     from armor_mav.cli import main
@@ -245,3 +252,13 @@ def test_armor_under_gps_spoof_alerts_and_arrives(tmp_path):
     assert any(t.startswith("ARMOR: GPS spoofing suspected (p=") for t in texts), (p_gps, texts)
     assert s["attacks_detected"] == 1, s
     assert s["final_error_true_m"] < 5.0, s
+
+
+def test_corrupt_model_is_one_line_error(tmp_path, capsys):
+    from armor_mav.cli import main
+
+    (tmp_path / "armor.pt").write_bytes(b"PK\x03\x04 this is not a torch file" * 10)
+    (tmp_path / "armor.json").write_text("{}")
+    assert main(["connect", "--controller", "armor", "--weights-dir", str(tmp_path)]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "corrupt" in err[0], err
