@@ -1,13 +1,15 @@
 """Env steps/s of the whole pipeline against a bare PyBullet loop measured in the same run.
 
-    .venv/bin/python benchmarks/env_speed.py [--seconds 5] [--attacks none,gps,gyro,mag+flow]
+    .venv/bin/python benchmarks/env_speed.py [--seconds 4] [--attacks none,gps,gyro@observation]
 
 (a) bare PyBullet: one rigid body in DIRECT mode, applyExternalForce + stepSimulation at
     240 Hz, 8 physics steps per "env step" - the floor any PyBullet simulator pays;
 (b) ``gymnasium.make("armor/GoalReach-v0", attack=...)`` - physics, sensors, attacks,
     estimator, autopilot, observation and reward - at 30 Hz control (8 physics steps
     per env step), random actions and the plain "head for the goal" action, resets
-    included.
+    included. An attack setting is a family, ``a+b``, ``none`` or ``sampled`` (the env's
+    default mix), optionally ``@observation`` for the paper's injection (the autopilot
+    flies on a clean second estimator; training uses it) instead of ``@estimator``.
 
 Each figure is the best of ``--repeats`` timed windows (the machine is shared, so the
 best window is the least disturbed one), in wall-clock steps/s and, beside it, steps per
@@ -70,14 +72,15 @@ def bare_pybullet(seconds: float) -> tuple[float, float]:
         p.disconnect(c)
 
 
-def whole_env(attack: str | list[str] | None, policy: str, seconds: float, seed: int = 0) -> tuple[float, float]:
+def whole_env(attack: str | list[str] | None, injection: str, policy: str, seconds: float,
+              seed: int = 0) -> tuple[float, float]:
     """Env steps/s (wall, CPU) of armor/GoalReach-v0, resets included."""
     import gymnasium as gym
 
     import training  # noqa: F401  (registers the env)
     from armor_mav.observation import action_towards
 
-    env = gym.make("armor/GoalReach-v0", attack=attack)
+    env = gym.make("armor/GoalReach-v0", attack=attack, injection=injection)
     try:
         rng = np.random.default_rng(seed)
         obs, _ = env.reset(seed=seed)
@@ -100,18 +103,23 @@ def whole_env(attack: str | list[str] | None, policy: str, seconds: float, seed:
         env.close()
 
 
-def _attack_arg(text: str) -> str | list[str] | None:
-    if text == "sampled":
-        return None
-    return text.split("+") if "+" in text else text
+def _setting(text: str) -> tuple[str | list[str] | None, str]:
+    """``family[+family][@injection]`` -> (env attack argument, injection)."""
+    attack, _, injection = text.partition("@")
+    injection = injection or "estimator"
+    if injection not in ("estimator", "observation"):
+        raise ValueError(f"unknown injection {injection!r} in {text!r} (use @estimator or @observation)")
+    if attack == "sampled":
+        return None, injection
+    return (attack.split("+") if "+" in attack else attack), injection
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=4.0, help="length of each timed window")
     ap.add_argument("--repeats", type=int, default=2, help="timed windows per figure (best is kept)")
-    ap.add_argument("--attacks", default="none,gps,gyro,mag+flow,sampled",
-                    help="comma-separated attack settings (family, a+b, 'none', 'sampled')")
+    ap.add_argument("--attacks", default="none,gps,gyro,mag+flow,sampled,none@observation,gyro@observation",
+                    help="comma-separated settings: family, a+b, 'none' or 'sampled', optionally @observation")
     ap.add_argument("--policies", default="random,towards", help="random and/or towards (head for the goal)")
     args = ap.parse_args(argv)
     if args.seconds <= 0 or args.repeats < 1:
@@ -126,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         for attack in attacks:
-            parse_attack(_attack_arg(attack))
+            parse_attack(_setting(attack)[0])
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -146,14 +154,14 @@ def main(argv: list[str] | None = None) -> int:
     target = TARGET_FACTOR * HOVER_AVIARY_PID_QUOTED
     print(f"HoverAviary PID 240/30 Hz (QUOTED from notes section 2.9, not measured): "
           f"{HOVER_AVIARY_PID_QUOTED:.0f} steps/s; target {TARGET_FACTOR:g}x = {target:.0f} steps/s")
-    print(f"{'attack':>10} {'policy':>8} {'steps/s':>8} {'env/bare':>9} {'vs quoted':>10} {'per CPU-s':>10}")
+    print(f"{'attack':>18} {'policy':>8} {'steps/s':>8} {'env/bare':>9} {'vs quoted':>10} {'per CPU-s':>10}")
     worst = worst_cpu = float("inf")
     for attack in attacks:
         for policy in policies:
-            rate, cpu = best([whole_env(_attack_arg(attack), policy, args.seconds, seed=k)
+            rate, cpu = best([whole_env(*_setting(attack), policy, args.seconds, seed=k)
                               for k in range(args.repeats)])
             worst, worst_cpu = min(worst, rate), min(worst_cpu, cpu)
-            print(f"{attack:>10} {policy:>8} {rate:8.0f} {rate / bare:9.3f} "
+            print(f"{attack:>18} {policy:>8} {rate:8.0f} {rate / bare:9.3f} "
                   f"{rate / HOVER_AVIARY_PID_QUOTED:9.2f}x {cpu:10.0f}")
     print(f"slowest setting: {worst:.0f} env steps/s ({worst_cpu:.0f} per CPU-second) = "
           f"{worst / HOVER_AVIARY_PID_QUOTED:.2f}x the quoted HoverAviary figure "

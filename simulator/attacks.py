@@ -253,6 +253,7 @@ class AttackSchedule:
         self._rand_cache: dict[tuple[int, int], tuple[float, float]] = {}
         self._plan: list[tuple] = []
         self._plan_specs: list[AttackSpec] = []
+        self._plan_sensors: frozenset[str] = frozenset()
 
     def add(self, spec: AttackSpec) -> None:
         self.specs.append(spec)
@@ -340,7 +341,13 @@ class AttackSchedule:
                 plan.append((s.start, s.start + s.duration, s.sensor, code, s, k))
             plan.sort(key=lambda e: SENSORS.index(e[2]))  # stable: same-sensor specs keep their order
             self._plan, self._plan_specs = plan, list(specs)
+            self._plan_sensors = frozenset(e[2] for e in plan)
         return self._plan
+
+    def sensors(self) -> frozenset[str]:
+        """The sensors any of the specs attacks, at any time."""
+        self._compiled()
+        return self._plan_sensors
 
     def _random(self, s: AttackSpec, tau: float) -> float:
         return self._random_pair(s, int(tau // s.hold))[0]

@@ -141,9 +141,9 @@ class Simulation:
         ap, est, clean_est, ctrl = self.autopilot, self.estimator, self._clean_estimator, self._control_est
         dt, t = self.dt, self.time
         on_arming = schedule.reference == "arming"
-        attacked_sensors = {s.sensor for s in schedule.specs}
-        every_step = "gyro" in attacked_sensors or "accel" in attacked_sensors
-        on_gps, on_mag, on_flow = ("gps" in attacked_sensors), ("mag" in attacked_sensors), ("flow" in attacked_sensors)
+        targets = schedule.sensors()
+        every_step = "gyro" in targets or "accel" in targets
+        on_gps, on_mag, on_flow = "gps" in targets, "mag" in targets, "flow" in targets
         raw_attack: RawAttack | None = None
         attacked = sensors.raw
         last = n - 1
