@@ -124,3 +124,24 @@ def test_lockstep_is_deterministic(tmp_path):
     assert a[-2][3] < -2.0 and a[-2][1] > 0.5  # it took off and flew north
     assert a == b
     assert a != c  # the seed matters, so equality above is not trivial
+
+
+def test_extra_link_and_idle_lockstep_free_runs_at_real_time(tmp_path):
+    extra_bind, extra_remote = free_udp_ports(2)
+    s = Sitl(tmp_path / "sitl.log", "--lockstep", "--lockstep-timeout", "0.3", "--link",
+             f"{extra_bind}:{extra_remote}:normal")
+    try:
+        c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{extra_remote}", source_system=246, source_component=190)
+        assert c.wait_heartbeat(timeout=10) is not None
+        assert wait_for(c, "HIL_STATE_QUATERNION", timeout=3) is not None  # normal profile: truth on
+        drain(c)
+        a = wait_for(c, "ATTITUDE", timeout=3)
+        t0 = time.monotonic()
+        time.sleep(1.0)
+        drain(c)
+        b = wait_for(c, "ATTITUDE", timeout=3)
+        rate = (b.time_boot_ms - a.time_boot_ms) / 1000.0 / (time.monotonic() - t0)
+        assert 0.6 < rate < 1.3, rate  # no controller: simulated time runs at about real time
+        c.close()
+    finally:
+        s.stop()
