@@ -11,9 +11,10 @@
     default mix), optionally ``@observation`` for the paper's injection (the autopilot
     flies on a clean second estimator; training uses it) instead of ``@estimator``.
 
-Each figure is the best of ``--repeats`` timed windows (the machine is shared, so the
-best window is the least disturbed one), in wall-clock steps/s and, beside it, steps per
-second of this process's CPU time (less sensitive to other processes on the machine).
+Each row times (a) and (b) in alternating windows, ``--repeats`` of each, and keeps the
+best window of each (the machine is shared: the best window is the least disturbed one),
+so their ratio compares like with like. Rates are wall-clock env steps/s; beside them,
+steps per second of this process's CPU time, less sensitive to other processes.
 The gym-pybullet-drones HoverAviary figure is QUOTED from
 ``shared/notes/simulator-and-method.md`` section 2.9, not measured here.
 """
@@ -145,24 +146,34 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:
         pass
 
+    from tqdm import tqdm
+
     def best(runs: list[tuple[float, float]]) -> tuple[float, float]:
         return max(r[0] for r in runs), max(r[1] for r in runs)
 
-    bare, bare_cpu = best([bare_pybullet(args.seconds) for _ in range(args.repeats)])
-    print(f"bare PyBullet loop (8 x applyExternalForce+stepSimulation): {bare:.0f} env steps/s "
-          f"({bare * PHYSICS_PER_STEP:.0f} physics steps/s); {bare_cpu:.0f} per CPU-second")
     target = TARGET_FACTOR * HOVER_AVIARY_PID_QUOTED
     print(f"HoverAviary PID 240/30 Hz (QUOTED from notes section 2.9, not measured): "
           f"{HOVER_AVIARY_PID_QUOTED:.0f} steps/s; target {TARGET_FACTOR:g}x = {target:.0f} steps/s")
-    print(f"{'attack':>18} {'policy':>8} {'steps/s':>8} {'env/bare':>9} {'vs quoted':>10} {'per CPU-s':>10}")
+    print("bare = 8 x (applyExternalForce + stepSimulation) per env step, measured beside each row")
+    print(f"{'attack':>18} {'policy':>8} {'steps/s':>8} {'bare':>7} {'env/bare':>9} {'vs quoted':>10} "
+          f"{'per CPU-s':>10}")
+    rows = [(a, p) for a in attacks for p in policies]
     worst = worst_cpu = float("inf")
-    for attack in attacks:
-        for policy in policies:
-            rate, cpu = best([whole_env(*_setting(attack), policy, args.seconds, seed=k)
-                              for k in range(args.repeats)])
-            worst, worst_cpu = min(worst, rate), min(worst_cpu, cpu)
-            print(f"{attack:>18} {policy:>8} {rate:8.0f} {rate / bare:9.3f} "
-                  f"{rate / HOVER_AVIARY_PID_QUOTED:9.2f}x {cpu:10.0f}")
+    bare_all = 0.0
+    # progress goes to stderr and advances only between timed windows
+    with tqdm(total=len(rows) * args.repeats, desc="windows", unit="win", leave=False) as bar:
+        for attack, policy in rows:
+            env_runs, bare_runs = [], []
+            for k in range(args.repeats):
+                bare_runs.append(bare_pybullet(args.seconds / 2))
+                env_runs.append(whole_env(*_setting(attack), policy, args.seconds, seed=k))
+                bar.update()
+            (rate, cpu), (bare, _) = best(env_runs), best(bare_runs)
+            worst, worst_cpu, bare_all = min(worst, rate), min(worst_cpu, cpu), max(bare_all, bare)
+            tqdm.write(f"{attack:>18} {policy:>8} {rate:8.0f} {bare:7.0f} {rate / bare:9.3f} "
+                       f"{rate / HOVER_AVIARY_PID_QUOTED:9.2f}x {cpu:10.0f}")
+    print(f"bare PyBullet loop, best window: {bare_all:.0f} env steps/s ({bare_all * PHYSICS_PER_STEP:.0f} "
+          f"physics steps/s)")
     print(f"slowest setting: {worst:.0f} env steps/s ({worst_cpu:.0f} per CPU-second) = "
           f"{worst / HOVER_AVIARY_PID_QUOTED:.2f}x the quoted HoverAviary figure "
           f"({'meets' if worst >= target else 'below'} the {target:.0f} target)")

@@ -130,6 +130,6 @@ def test_benchmark_prints_rates_and_ratio():
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     row = next(line.split() for line in r.stdout.splitlines() if line.split()[:2] == ["gps", "random"])
-    rate, ratio = float(row[2]), float(row[3])
+    rate, ratio = float(row[2]), float(row[4])
     assert rate > 100 and 0 < ratio < 1  # the whole env is slower than bare PyBullet stepping
     assert "QUOTED" in r.stdout and "slowest setting" in r.stdout
