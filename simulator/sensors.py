@@ -159,8 +159,9 @@ class SensorSuite:
         self._readings, self.raw, self._stale = r, RawReadings.from_readings(r), False
 
     def sample(self, s: TrueState) -> SensorReadings:
-        self.sample_fast(tuple(s.pos.tolist()), tuple(s.vel.tolist()), tuple(s.acc.tolist()),
-                         tuple(np.asarray(s.rot).ravel().tolist()), tuple(s.rates.tolist()), s.on_ground)
+        pos, vel, acc, rates = (tuple(np.asarray(v, dtype=float).tolist()) for v in (s.pos, s.vel, s.acc, s.rates))
+        rot = tuple(np.asarray(s.rot, dtype=float).ravel().tolist())
+        self.sample_fast(pos, vel, acc, rot, rates, bool(s.on_ground))
         return self.readings
 
     def sample_fast(self, pos, vel, acc, rot, rates, on_ground: bool) -> RawReadings:
