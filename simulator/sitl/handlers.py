@@ -11,6 +11,7 @@ import math
 import struct
 from typing import TYPE_CHECKING
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator.attacks import ScenarioError
@@ -61,6 +62,7 @@ class Handlers:
             M.MAV_CMD_GET_MESSAGE_INTERVAL: self.cmd_get_interval,
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self.cmd_autopilot_capabilities,
             M.MAV_CMD_GET_HOME_POSITION: self.cmd_get_home, M.MAV_CMD_INJECT_FAILURE: self.cmd_inject_failure,
+            M.MAV_CMD_DO_REPOSITION: self.cmd_reposition, M.MAV_CMD_DO_CHANGE_SPEED: self.cmd_change_speed,
         }
         self.messages = {
             "COMMAND_LONG": self.on_command_long, "COMMAND_INT": self.on_command_int,
@@ -159,6 +161,38 @@ class Handlers:
         ok, why = self.sim.autopilot.set_mode(Mode.RTL, self.sim.control_estimate)
         return ACCEPTED if ok else self._refuse(why)
 
+    def cmd_reposition(self, p, frame) -> int:
+        """DO_REPOSITION (QGC/MAVSDK goto): Hold at lat (p5), lon (p6), alt AMSL (p7); NaN keeps that coordinate."""
+        ap, est = self.sim.autopilot, self.sim.control_estimate
+        if not ap.armed or ap.landed:
+            return self._refuse("Reposition denied: not flying")
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame is not None:  # COMMAND_INT carries degE7 integers
+            lat, lon = lat / 1e7, lon / 1e7
+            if frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) and math.isfinite(alt):
+                alt += self.srv.origin.alt - ap.home[2]  # relative to home -> AMSL
+        here = self.srv.origin.to_global(*est.pos)
+        lat, lon, alt = (v if math.isfinite(v) else h for v, h in zip((lat, lon, alt), here, strict=True))
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            return DENIED
+        target = self.srv.origin.to_local(lat, lon, alt)
+        if math.dist(target[:2], est.pos[:2]) > 10000:
+            return self._refuse("Reposition denied: more than 10 km away", DENIED)
+        ok, why = ap.set_mode(Mode.HOLD, est)
+        ap.hold_pos = np.array(target, dtype=float)
+        return ACCEPTED if ok else self._refuse(why)
+
+    def cmd_change_speed(self, p, frame) -> int:
+        """DO_CHANGE_SPEED: p2 horizontal speed (m/s), as MPC_XY_CRUISE; -1 keeps it."""
+        speed = p[1]
+        if speed == -1:
+            return ACCEPTED
+        why = self.apply_param("MPC_XY_CRUISE", speed) if math.isfinite(speed) else "speed must be finite"
+        if why is None:
+            self.srv.send_all(self._param_value("MPC_XY_CRUISE"))
+            return ACCEPTED
+        return self._refuse(f"Change speed denied: {why}", DENIED)
+
     def cmd_set_mode(self, p, frame) -> int:
         if not math.isfinite(p[0]) or not int(p[0]) & px4_modes.CUSTOM_MODE_ENABLED:
             return self._refuse("Set mode: only PX4 custom modes are supported", DENIED)
@@ -172,7 +206,7 @@ class Handlers:
         if mode is None:
             return self._refuse(f"Switching to {name} is currently not available")
         ap = self.sim.autopilot
-        if mode in (Mode.TAKEOFF, Mode.RTL, Mode.LAND) and not ap.armed and mode != Mode.LAND:
+        if mode in (Mode.TAKEOFF, Mode.RTL) and not ap.armed:
             return self._refuse(f"Switching to {name} is currently not available (disarmed)")
         ok, why = ap.set_mode(mode, self.sim.control_estimate)
         return ACCEPTED if ok else self._refuse(why)
@@ -307,10 +341,7 @@ class Handlers:
         elif name == "COM_DISARM_LAND":
             self.srv.set_autopilot_param(disarm_after_land=value if value >= 0 else 1e9)
         elif name == "MPC_XY_CRUISE":
-            from dataclasses import replace
-
-            ap = self.sim.autopilot
-            ap.g = replace(ap.g, max_vel_xy=value)
+            self.srv.set_horizontal_speed(value)
         return None
 
     def _attack_enable(self, value: float, old: float) -> str | None:

@@ -151,16 +151,13 @@ class UdpLink:
                 continue
             try:
                 msgs = self.parser.parse_buffer(data) or []
+                broken = self.parser.buf_len() > 0  # a truncated frame is waiting for more bytes
             except Exception:  # noqa: BLE001 - a fuzzed frame may trip any pymavlink decoder
-                msgs = [None]
-            if msgs == [None] or self.parser.buf_len() > 0:
-                # a datagram holds whole frames: never let a truncated one swallow the next datagram
+                msgs, broken = [], True
+            if broken:  # a datagram holds whole frames: never let a broken one swallow the next datagram
+                self.bad += 1
                 self.parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
                 self.parser.robust_parsing = True
-                if msgs == [None]:
-                    self.bad += 1
-                    continue
-                self.bad += 1
             good = [m for m in msgs if m.get_type() != "BAD_DATA"]
             self.bad += len(msgs) - len(good)
             if good:

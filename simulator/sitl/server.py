@@ -15,7 +15,6 @@ least once a wall-clock second, so a stalled lockstep never looks like a lost li
 from __future__ import annotations
 
 import select
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -110,6 +109,9 @@ class SitlServer:
         self._free_anchor: tuple[float, int] | None = None
         self._anchor: tuple[float, int] = (0.0, 0)
         self.stats = {"chunks": 0, "wall": 0.0}
+        self._text_id = 0
+        self._start_wall = time.monotonic()
+        self._last_chunk = 0
 
     # ------------------------------------------------------------------ streams
     def _default_streams(self, link: UdpLink) -> dict[str, _Stream]:
@@ -191,7 +193,7 @@ class SitlServer:
         chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)] or [b""]
         msg_id = 0
         if len(chunks) > 1:
-            self._text_id = getattr(self, "_text_id", 0) % 65535 + 1
+            self._text_id = self._text_id % 65535 + 1
             msg_id = self._text_id
         for k, c in enumerate(chunks):
             self.send_all(M.MAVLink_statustext_message(severity, c, msg_id, k))
@@ -229,7 +231,7 @@ class SitlServer:
             return max(self.granted_steps, steps0 + int((now - wall0) / sim.dt))
         return self.granted_steps
 
-    def _wait_time(self, now: float, allowed: int) -> float:
+    def _wait_time(self, now: float) -> float:
         """Wall seconds to block in select before the simulation may advance again."""
         if self.cfg.lockstep:
             return 0.02
@@ -321,7 +323,7 @@ class SitlServer:
                 self._emit_due()
             else:
                 self.flush()
-                self._poll(self._wait_time(now, allowed))
+                self._poll(self._wait_time(now))
             self._heartbeat_now(only_stale=True)
             self.flush()
         self.stats["wall"] = time.monotonic() - self._start_wall
@@ -341,7 +343,11 @@ class SitlServer:
         ap = self.sim.autopilot
         ap.params = replace(ap.params, **changes)
 
+    def set_horizontal_speed(self, value: float) -> None:
+        """The position loop's horizontal speed limit (the airframe gains' ``max_vel_xy``)."""
+        ap = self.sim.autopilot
+        ap.g = replace(ap.g, max_vel_xy=float(value))
+
 
 def stdout_log(line: str) -> None:
     print(line, flush=True)
-    sys.stdout.flush()

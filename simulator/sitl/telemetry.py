@@ -101,7 +101,7 @@ class Telemetry:
 
     def extended_sys_state(self) -> M.MAVLink_extended_sys_state_message:
         ap = self.sim.autopilot
-        if not ap.armed or ap.landed and ap.mode != Mode.TAKEOFF:
+        if not ap.armed or (ap.landed and ap.mode != Mode.TAKEOFF):
             landed = M.MAV_LANDED_STATE_ON_GROUND
         elif ap.mode == Mode.TAKEOFF:
             landed = M.MAV_LANDED_STATE_TAKEOFF
