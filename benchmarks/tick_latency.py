@@ -138,8 +138,8 @@ def fly(ctrl, name: str, seconds: float, log_dir: Path) -> dict:
         sitl.wait(10)
     if code != 0:
         raise SystemExit(f"flight failed: {d.summary}")
-    lat = d.latencies_us[usage["first_tick"]:usage["first_tick"] + usage["ticks"]]
-    return {"latency": lat, **usage}
+    sl = slice(usage["first_tick"], usage["first_tick"] + usage["ticks"])
+    return {"latency": d.latencies_us[sl], "compute": d.compute_us[sl], **usage}
 
 
 def _pin_child(core: int) -> None:
@@ -176,6 +176,10 @@ def main() -> None:
     print(f"{'reference: encode+send':28s}{s50:10.0f}{s99:10.0f}")
     print(f"{'reference: controller.act':28s}{a50:10.0f}{a99:10.0f}")
     print(f"{'tick: telemetry -> setpoint':28s}{t50:10.0f}{t99:10.0f}")
+    o50, o99 = pct(np.asarray(f["latency"]) - np.asarray(f["compute"]))
+    c50, c99 = pct(f["compute"])
+    print(f"{'  of which controller.act':28s}{c50:10.0f}{c99:10.0f}")
+    print(f"{'  of which the rest':28s}{o50:10.0f}{o99:10.0f}")
     print(f"tick / (send + act): p50 {t50 / (s50 + a50):.2f}x, p99 {t99 / (s99 + a99):.2f}x; "
           f"target p99 <= 2000 us: {'met' if t99 <= 2000 else 'NOT met'}")
     print(f"daemon CPU at {rate:.0f} Hz: {100 * f['cpu_s'] / f['wall_s']:.1f}% of one core "

@@ -38,7 +38,7 @@ APM_MODES = {"STABILIZE": 0, "ACRO": 1, "ALTHOLD": 2, "AUTO": 3, "GUIDED": 4, "L
              "LAND": 9, "POSHOLD": 16, "BRAKE": 17}
 # What our generic names mean on each autopilot.
 _GENERIC = {PX4: {"offboard": "OFFBOARD", "hold": "HOLD", "land": "LAND", "takeoff": "TAKEOFF"},
-            ARDUPILOT: {"offboard": "GUIDED", "hold": "BRAKE", "land": "LAND", "takeoff": "GUIDED"}}
+            ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "takeoff": "GUIDED"}}
 
 _HOSTPORT = re.compile(r"^(?P<host>[A-Za-z0-9.\-]+):(?P<port>\d{1,5})$")
 

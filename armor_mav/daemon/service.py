@@ -40,7 +40,12 @@ from armor_mav.observation import CONTROL_HZ, observation_from_mavlink, setpoint
 
 POSITION_MASK = 2552  # x, y, z and yaw used (PX4 / MAVSDK set_position_ned)
 MSG_IDS = {"LOCAL_POSITION_NED": 32, "ATTITUDE": 30, "GLOBAL_POSITION_INT": 33, "EXTENDED_SYS_STATE": 245,
-           "HOME_POSITION": 242, "GPS_GLOBAL_ORIGIN": 49}
+           "HOME_POSITION": 242, "GPS_GLOBAL_ORIGIN": 49, "HIGHRES_IMU": 105, "ATTITUDE_QUATERNION": 31,
+           "ODOMETRY": 331}
+# Streams we ask for (Hz; None = the control rate, 0 = off). What O_t needs at the control rate,
+# raw IMU at a rate useful for looking into an attack afterwards, duplicates of O_t off.
+STREAMS = {"LOCAL_POSITION_NED": None, "ATTITUDE": None, "GLOBAL_POSITION_INT": 5, "EXTENDED_SYS_STATE": 5,
+           "HIGHRES_IMU": 10, "ATTITUDE_QUATERNION": 0, "ODOMETRY": 0}
 SEVERITY = {"info": mavlink.MAV_SEVERITY_INFO, "notice": mavlink.MAV_SEVERITY_NOTICE,
             "warning": mavlink.MAV_SEVERITY_WARNING, "error": mavlink.MAV_SEVERITY_ERROR}
 
@@ -109,6 +114,7 @@ class Daemon:
         self.wp = 0
         self.ticks = 0
         self.latencies_us: list[float] = []
+        self.compute_us: list[float] = []
         self.alerts: list[Any] = []
         self.stop_request: tuple[int, str] | None = None
         self.internal_error: str | None = None
@@ -383,6 +389,7 @@ class Daemon:
         # ---- everything below happens after the setpoint is out
         self.ticks += 1
         self.latencies_us.append(latency_us)
+        self.compute_us.append(compute_s * 1e6)
         if error:
             self.internal_error = f"controller failed: {error}"
             self.statustext("ARMOR: controller error, holding", "error")
@@ -527,9 +534,8 @@ class Daemon:
         return self._requested_seen
 
     def _request_streams(self) -> None:
-        us = int(1e6 / self.cfg.rate_hz)
-        for name, interval in (("LOCAL_POSITION_NED", us), ("ATTITUDE", us), ("GLOBAL_POSITION_INT", 200_000),
-                               ("EXTENDED_SYS_STATE", 200_000)):
+        for name, hz in STREAMS.items():
+            interval = -1 if hz == 0 else int(1e6 / (self.cfg.rate_hz if hz is None else hz))
             self.send(self.link.mav.command_long_encode(self.tm.sysid, lk.AUTOPILOT_COMP_ID,
                                                         mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                         MSG_IDS[name], interval, 0, 0, 0, 0, 0))
