@@ -83,7 +83,8 @@ def test_default_streams_and_sensor_telemetry(api):
     assert abs(gps.lat / 1e7 - 47.397742) < 1e-4 and abs(gps.lon / 1e7 - 8.545594) < 1e-4
     imu = seen["HIGHRES_IMU"]
     assert imu.zacc == pytest.approx(-9.81, abs=0.3)  # resting: specific force is up
-    assert 900 < imu.abs_pressure < 1013 and math.hypot(imu.xmag, imu.ymag, imu.zmag) > 0.3
+    assert 900 < imu.abs_pressure < 1013
+    assert (imu.xmag, imu.ymag, imu.zmag) == pytest.approx((0.21, 0.0, 0.43), abs=0.01)  # level, facing north
     assert seen["EXTENDED_SYS_STATE"].landed_state == M.MAV_LANDED_STATE_ON_GROUND
 
 

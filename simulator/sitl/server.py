@@ -110,6 +110,7 @@ class SitlServer:
         self._anchor: tuple[float, int] = (0.0, 0)
         self.stats = {"chunks": 0, "wall": 0.0}
         self._text_id = 0
+        self._next_due_time = 0.0
         self._start_wall = time.monotonic()
         self._last_chunk = 0
 
@@ -138,27 +139,29 @@ class SitlServer:
             interval = max(interval, self.sim.dt)
             old = streams.get(name)
             streams[name] = _Stream(interval, self.sim.time if old is None else min(old.due, self.sim.time + interval))
+        self._next_due_time = min(st.due for s in self.streams for st in s.values())
 
     def _emit_due(self) -> None:
+        """Send every stream that is due, building each message once for all links."""
         t = self.sim.time + 0.5 * self.sim.dt
         built: dict[str, tuple[bytes, int]] = {}
+        next_due = float("inf")
         for i, (link, streams) in enumerate(zip(self.links, self.streams, strict=True)):
             for name, st in streams.items():
-                if st.due > t:
-                    continue
-                packed = built.get(name)
-                if packed is None:
-                    msg = self.telemetry.builders[name]()
-                    packed = built[name] = (pack_template(msg), msg.crc_extra)
-                link.queue_frame(*packed)
-                st.due += st.interval
-                if st.due < t:  # fell behind (interval shorter than a chunk): do not burst
-                    st.due = t + st.interval
-                if name == "HEARTBEAT":
-                    self._last_hb_wall[i] = time.monotonic()
-
-    def _next_due(self) -> float:
-        return min(st.due for streams in self.streams for st in streams.values())
+                if st.due <= t:
+                    packed = built.get(name)
+                    if packed is None:
+                        msg = self.telemetry.builders[name]()
+                        packed = built[name] = (pack_template(msg), msg.crc_extra)
+                    link.queue_frame(*packed)
+                    st.due += st.interval
+                    if st.due < t:  # fell behind (interval shorter than a chunk): do not burst
+                        st.due = t + st.interval
+                    if name == "HEARTBEAT":
+                        self._last_hb_wall[i] = time.monotonic()
+                if st.due < next_due:
+                    next_due = st.due
+        self._next_due_time = next_due
 
     def send_all(self, msg: M.MAVLink_message) -> None:
         packed = pack_template(msg)
@@ -314,7 +317,7 @@ class SitlServer:
             if allowed > sim.steps:
                 self._poll(0.0)
                 self.flush()  # acks go out before the next chunk
-                to_due = self._next_due() - sim.time
+                to_due = self._next_due_time - sim.time
                 n = min(allowed - sim.steps, cfg.max_chunk_steps, max(1, int(to_due / sim.dt + 0.5)))
                 sim.step(n)
                 self._last_chunk = n

@@ -16,7 +16,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator.autopilot import Mode
-from simulator.rotations import matrix_from_euler, quaternion_from_matrix
+from simulator.rotations import quaternion_from_matrix
 from simulator.sitl import px4_modes
 from simulator.sitl.truth import attack_state_message, truth_message
 
@@ -26,6 +26,7 @@ if TYPE_CHECKING:
 M = mavlink
 # Earth magnetic field in NED (gauss), roughly central Europe; declination taken as zero.
 MAG_FIELD_NED = np.array([0.21, 0.0, 0.43])
+MAG_FIELD_NED_T = tuple(MAG_FIELD_NED.tolist())
 
 # SYS_STATUS sensor bits
 S_GYRO, S_ACCEL, S_MAG, S_BARO, S_GPS, S_FLOW = 0x1, 0x2, 0x4, 0x8, 0x20, 0x40
@@ -113,25 +114,26 @@ class Telemetry:
 
     def attitude(self) -> M.MAVLink_attitude_message:
         e = self.sim.estimate
-        return M.MAVLink_attitude_message(self._ms(), *map(float, e.euler), *map(float, e.rates))
+        return M.MAVLink_attitude_message(self._ms(), *e.euler, *e.rates.tolist())
 
     def attitude_quaternion(self) -> M.MAVLink_attitude_quaternion_message:
         e = self.sim.estimate
-        return M.MAVLink_attitude_quaternion_message(self._ms(), *map(float, quaternion_from_matrix(e.rot)),
-                                                     *map(float, e.rates))
+        return M.MAVLink_attitude_quaternion_message(self._ms(), *quaternion_from_matrix(e.rot), *e.rates.tolist())
 
     def local_position_ned(self) -> M.MAVLink_local_position_ned_message:
         e = self.sim.estimate
-        return M.MAVLink_local_position_ned_message(self._ms(), *map(float, e.pos), *map(float, e.vel))
+        return M.MAVLink_local_position_ned_message(self._ms(), *e.pos.tolist(), *e.vel.tolist())
 
     def global_position_int(self) -> M.MAVLink_global_position_int_message:
         e = self.sim.estimate
-        lat, lon, alt = self.srv.origin.to_global(*e.pos)
-        rel = -(e.pos[2] - self.sim.autopilot.home[2])
-        hdg = math.degrees(e.euler[2]) % 360.0
+        n, east, d = e.pos.tolist()
+        lat, lon, alt = self.srv.origin.to_global(n, east, d)
+        rel = -(d - float(self.sim.autopilot.home[2]))
+        vn, ve, vd = e.vel.tolist()
+        hdg = int(math.degrees(e.euler[2]) % 360.0 * 100) % 36000
         return M.MAVLink_global_position_int_message(self._ms(), int(lat * 1e7), int(lon * 1e7), int(alt * 1000),
-                                                     int(rel * 1000), *(_i16(v * 100) for v in e.vel),
-                                                     int(hdg * 100) % 36000)
+                                                     int(rel * 1000), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
+                                                     hdg)
 
     def gps_raw_int(self) -> M.MAVLink_gps_raw_int_message:
         r = self.sim.readings
@@ -160,12 +162,18 @@ class Telemetry:
                                           float(rel), float("nan"), float(-e.pos[2]))
 
     def highres_imu(self) -> M.MAVLink_highres_imu_message:
-        r, t = self.sim.readings, self.sim.truth
-        roll, pitch = math.atan2(t.rot[2, 1], t.rot[2, 2]), -math.asin(max(-1.0, min(1.0, t.rot[2, 0])))
-        mag = matrix_from_euler(roll, pitch, r.mag_heading).T @ MAG_FIELD_NED
+        r, rot = self.sim.readings, self.sim.truth.rot
+        roll, pitch = math.atan2(rot[2, 1], rot[2, 2]), -math.asin(max(-1.0, min(1.0, rot[2, 0])))
+        # field in body axes: NED field rotated by yaw (measured heading), pitch, roll (true tilt)
+        bn, be, bd = MAG_FIELD_NED_T
+        cy, sy = math.cos(r.mag_heading), math.sin(r.mag_heading)
+        cp, sp, cr, sr = math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+        x1, y1 = cy * bn + sy * be, -sy * bn + cy * be
+        x2, z2 = cp * x1 - sp * bd, sp * x1 + cp * bd
+        mag = (x2, cr * y1 + sr * z2, -sr * y1 + cr * z2)
         alt = self.srv.origin.alt + r.baro_alt
         pressure = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-        return M.MAVLink_highres_imu_message(self._us(), *map(float, r.accel), *map(float, r.gyro), *map(float, mag),
+        return M.MAVLink_highres_imu_message(self._us(), *r.accel.tolist(), *r.gyro.tolist(), *mag,
                                              float(pressure), 0.0, float(alt), 15.0, 0x1BFF, 0)
 
     def odometry(self) -> M.MAVLink_odometry_message:
