@@ -262,3 +262,22 @@ def test_corrupt_model_is_one_line_error(tmp_path, capsys):
     assert main(["connect", "--controller", "armor", "--weights-dir", str(tmp_path)]) == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and "corrupt" in err[0], err
+
+
+@pytest.mark.skipif(not (REPO / "armor_mav" / "weights" / "armor.pt").is_file(), reason="no shipped ARMOR weights")
+def test_armor_flies_to_goal_and_replays_exactly(tmp_path):
+    """The shipped ARMOR (student LSTM + policy) flies the SITL to the goal; its re-run matches bit for bit."""
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "6")
+    try:
+        d = Daemon(sitl, tmp_path, "--controller", "armor", "--takeoff", "5", "--goal", "12,-6,-6", "--exit-at-goal")
+        assert d.wait(90) == 0, d.text()
+    finally:
+        sitl.stop()
+    fl = replay.load(d.mcap())
+    s = replay.summarize(fl)
+    assert s["final_error_true_m"] < 1.5, s
+    assert {"mu", "sigma", "attack_probs"} <= set(fl.ticks[-1]) and len(fl.ticks[-1]["mu"]) == 20
+    from armor_mav.daemon.controller import load
+
+    r = replay.rerun(fl, load("armor"))
+    assert r["exact"], r
