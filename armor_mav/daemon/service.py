@@ -200,10 +200,11 @@ class Daemon:
                     self.request_stop(EXIT_ERROR, f"internal error: {self.internal_error}")
             msgs.extend(got)
         if self.log:  # after dispatch, so logging never delays a tick
+            wall, perf = time.time_ns(), time.perf_counter()
             for m in msgs:
                 if m.get_type() != "BAD_DATA":
-                    try:
-                        self.log.mavlink("rx", m)
+                    try:  # stamped with the time its bytes were read, not the time it is logged
+                        self.log.mavlink("rx", m, wall - int((perf - getattr(m, "_armor_rx", perf)) * 1e9))
                     except Exception as e:
                         self.say(f"log error ignored: {e}")
 
