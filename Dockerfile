@@ -11,7 +11,8 @@ COPY pyproject.toml README.md ./
 COPY armor_mav armor_mav
 COPY simulator simulator
 COPY training training
-RUN pip install --extra-index-url https://download.pytorch.org/whl/cpu . \
+RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
+ && pip install . \
  && armor-mav --version
 
 RUN mkdir -p /logs
