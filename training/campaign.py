@@ -1,0 +1,312 @@
+"""Attack campaigns: controllers x attacks x seeded missions, in parallel, into tables.
+
+A campaign file (TOML)::
+
+    name = "table2"
+    missions = 50            # per cell
+    seed = 1000              # mission k is seed + k, identical for every controller and attack
+    injection = "observation"
+    episode_s = 80.0
+    controllers = ["pid", "baseline-rl", "hrp", "rarl", "armor"]
+    attacks = ["gps", "gyro", "accel", "mag", "flow"]   # families, "a+b", or scenario files
+    [[attack]]               # or fixed-parameter attacks (a one-attack scenario)
+    name = "gps-15m"
+    family = "gps"
+    magnitude = 15.0
+    start = 5.0
+    duration = 40.0
+
+Each mission is flown once without attack (the drift reference, and the "none" row) and
+once per attack. In-process mode uses the simulator directly (``training.evaluate.fly``);
+``--mavlink`` mode flies every mission with a real ``armor-mav sitl`` process and a real
+``armor-mav connect`` daemon over UDP loopback (``training.campaign_mavlink``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import multiprocessing as mp
+import os
+import time
+import tomllib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from simulator.attacks import AttackSchedule, ScenarioError, schedule_from_dict
+from training import evaluate as ev
+
+KNOWN_KEYS = {"name", "description", "missions", "seed", "injection", "episode_s", "setpoint_base", "controllers",
+              "attacks", "attack", "plots", "plot_missions"}
+
+
+@dataclass(frozen=True)
+class AttackEntry:
+    """One column of attacks: a spec string for ``evaluate.mission_schedule`` or a fixed scenario."""
+
+    name: str
+    spec: str | None = None  # family, "a+b" or scenario path
+    table: dict | None = None  # fixed parameters
+
+    def schedule(self, seed: int, k: int) -> AttackSchedule:
+        if self.table is not None:
+            return schedule_from_dict({"attack": [dict(self.table)]}, source=self.name)
+        return ev.mission_schedule(self.spec, seed, k)
+
+    def sensor(self) -> str | None:
+        specs = self.schedule(0, 0).specs
+        return specs[0].sensor if specs else None
+
+
+@dataclass
+class Campaign:
+    name: str
+    controllers: list[str]
+    attacks: list[AttackEntry]
+    missions: int = 20
+    seed: int = 1000
+    injection: str = "observation"
+    episode_s: float = 80.0
+    setpoint_base: str = "control"  # as training.evaluate: offsets from the estimate the autopilot flies on
+    plots: list[str] = field(default_factory=list)
+    plot_missions: int = 3
+    source: str = ""
+    log_dir: str = ""  # --mavlink: where each flight's MCAP log is kept
+
+
+def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
+    """Parse and validate a campaign file; everything wrong is refused before anything flies."""
+    from armor_mav.controllers import NAMES
+
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"campaign file {str(path)!r} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"campaign file {path.name} is not valid TOML: {e}") from None
+    unknown = set(data) - KNOWN_KEYS
+    if unknown:
+        raise ScenarioError(f"{path.name}: unknown key(s) {', '.join(sorted(unknown))}")
+    ctls = data.get("controllers", [])
+    if not ctls or not all(isinstance(c, str) for c in ctls):
+        raise ScenarioError(f"{path.name}: 'controllers' must be a non-empty list of names")
+    for c in ctls:
+        if c not in NAMES:
+            raise ScenarioError(f"{path.name}: unknown controller {c!r}; expected one of {', '.join(NAMES)}")
+    entries: list[AttackEntry] = []
+    for a in data.get("attacks", []):
+        if not isinstance(a, str):
+            raise ScenarioError(f"{path.name}: 'attacks' holds strings; use [[attack]] tables for parameters")
+        spec = a
+        if a.endswith(".toml") and not Path(a).is_absolute():
+            spec = str((path.parent / a).resolve())
+        entries.append(AttackEntry(name=a, spec=spec))
+    for i, t in enumerate(data.get("attack", [])):
+        t = dict(t)
+        name = t.pop("name", f"attack{i + 1}")
+        entries.append(AttackEntry(name=name, table=t))
+    if not entries:
+        raise ScenarioError(f"{path.name}: no attacks (use attacks = [...] or [[attack]] tables; 'none' is allowed)")
+    names = [e.name for e in entries]
+    if len(set(names)) != len(names):
+        raise ScenarioError(f"{path.name}: attack names must be unique")
+    c = Campaign(name=data.get("name", path.stem), controllers=ctls, attacks=entries,
+                 missions=int(missions or data.get("missions", 20)), seed=int(data.get("seed", 1000)),
+                 injection=data.get("injection", "observation"), episode_s=float(data.get("episode_s", 80.0)),
+                 setpoint_base=data.get("setpoint_base", "control"), plots=list(data.get("plots", [])),
+                 plot_missions=int(data.get("plot_missions", 3)),
+                 source=str(path))
+    if c.injection not in ("estimator", "observation"):
+        raise ScenarioError(f"{path.name}: injection must be 'estimator' or 'observation'")
+    if c.missions < 1:
+        raise ScenarioError(f"{path.name}: missions must be at least 1")
+    for p in c.plots:
+        if p not in ("trajectories", "errors"):
+            raise ScenarioError(f"{path.name}: unknown plot {p!r} (trajectories, errors)")
+    for e in entries:  # validates every attack's parameters against the paper's ranges
+        try:
+            e.schedule(c.seed, 0)
+        except ScenarioError as err:
+            raise ScenarioError(f"{path.name}: attack {e.name!r}: {err}") from None
+    return c
+
+
+# ---------------------------------------------------------------- in-process worker
+_cache: dict = {}
+
+
+def _env_and_controller(c: Campaign, controller: str):
+    from armor_mav.controllers import load_controller
+    from training.common import make_env
+
+    key = (c.injection, c.episode_s, c.setpoint_base)
+    if key not in _cache:
+        env = make_env({"attack": "none", "injection": c.injection, "episode_s": c.episode_s,
+                        "setpoint_base": c.setpoint_base})
+        env.reset(seed=c.seed)  # as evaluate does: the first reset seeds the simulator
+        _cache[key] = env
+    ck = ("ctl", controller)
+    if ck not in _cache:
+        _cache[ck] = load_controller(controller)
+    return _cache[key], _cache[ck]
+
+
+def fly_mission(c: Campaign, controller: str, k: int, keep_traces: bool = False) -> dict:
+    """Mission k for one controller: the attack-free reference and every attack. Returns rows."""
+    env, ctl = _env_and_controller(c, controller)
+    ref = ev.fly(ctl, env, c.seed + k, AttackSchedule([]))
+    out = {"controller": controller, "k": k, "rows": {}, "traces": {}}
+    for e in c.attacks:
+        sensor = e.sensor()
+        if sensor is None:
+            out["rows"][e.name] = ev._row(ref, None, None, None)
+            f = ref
+        else:
+            sched = e.schedule(c.seed, k)
+            f = ev.fly(ctl, env, c.seed + k, sched)
+            mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
+            out["rows"][e.name] = ev._row(f, ref, sensor, mag)
+        out["rows"][e.name]["final_pos"] = f.trace[-1, 0:3].tolist()
+        if keep_traces:
+            out["traces"][e.name] = {"att": f.trace.tolist(), "ref": ref.trace.tolist(),
+                                     "active": f.active.tolist(), "goal": env.unwrapped.goal.tolist()}
+    return out
+
+
+def _worker_init() -> None:
+    import torch
+
+    torch.set_num_threads(1)  # one core per worker: parallelism comes from the worker processes
+
+
+def _job(args) -> dict:
+    c, controller, k, mavlink, keep = args
+    if mavlink:
+        from training.campaign_mavlink import fly_mission_mavlink
+
+        return fly_mission_mavlink(c, controller, k)
+    return fly_mission(c, controller, k, keep_traces=keep)
+
+
+# ---------------------------------------------------------------- running and reporting
+def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bool = False,
+                 progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    out.mkdir(parents=True, exist_ok=True)
+    workers = workers or os.cpu_count() or 1
+    if mavlink:
+        c.log_dir = str((out / "flights").resolve())
+    jobs = [(c, ctl, k, mavlink, k < c.plot_missions and bool(c.plots)) for ctl in c.controllers
+            for k in range(c.missions)]
+    t0 = time.time()
+    results: list[dict] = []
+    bar = tqdm(total=len(jobs), desc=f"campaign {c.name}", unit="mission", disable=not progress)
+    if workers == 1:
+        _worker_init()
+        for j in jobs:
+            results.append(_job(j))
+            bar.update(1)
+    else:
+        with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
+            for r in pool.imap_unordered(_job, jobs):
+                results.append(r)
+                bar.update(1)
+    bar.close()
+    wall = time.time() - t0
+    summaries = []
+    for ctl in c.controllers:
+        mine = sorted((r for r in results if r["controller"] == ctl), key=lambda r: r["k"])
+        for e in c.attacks:
+            rows = [r["rows"][e.name] for r in mine]
+            s = ev.summarise(ctl, e.name, rows, e.sensor())
+            s["final_positions"] = [r["final_pos"] for r in rows]
+            summaries.append(s)
+    meta = {"campaign": c.name, "source": c.source, "missions": c.missions, "seed": c.seed,
+            "injection": c.injection, "episode_s": c.episode_s, "mode": "mavlink" if mavlink else "in-process",
+            "workers": workers, "wall_s": round(wall, 1),
+            "missions_per_minute": round(len(jobs) * (1 + sum(e.sensor() is not None for e in c.attacks))
+                                         / max(wall, 1e-9) * 60.0, 1),
+            "git_revision": _git_rev(), "controllers": c.controllers, "attacks": [e.name for e in c.attacks]}
+    report = {"meta": meta, "results": summaries}
+    (out / "results.json").write_text(json.dumps(report, indent=1))
+    write_csv(summaries, out / "results.csv")
+    (out / "results.md").write_text(markdown_table(c, summaries, meta))
+    traces = {(r["controller"], r["k"]): r["traces"] for r in results if r.get("traces")}
+    if c.plots and traces:
+        from training.campaign_plots import plot_errors, plot_trajectories
+
+        if "trajectories" in c.plots:
+            plot_trajectories(c, traces, out / f"{c.name}_trajectories.png")
+        if "errors" in c.plots:
+            plot_errors(c, traces, out / f"{c.name}_errors.png")
+    return report
+
+
+def _git_rev() -> str:
+    from training.common import git_revision
+
+    return git_revision()
+
+
+CSV_FIELDS = ["controller", "attack", "missions", "success_5m", "success_5m_lo", "success_5m_hi", "success_0p5m",
+              "crash", "crash_lo", "crash_hi", "drift_mean", "drift_std", "drift_unit",
+              "success_5m_magnitude_over_5m", "missions_magnitude_over_5m"]
+
+
+def write_csv(summaries: list[dict], path: Path) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for s in summaries:
+            row = dict(s)
+            row["success_5m_lo"], row["success_5m_hi"] = s["success_5m_ci95"]
+            row["crash_lo"], row["crash_hi"] = s["crash_ci95"]
+            w.writerow(row)
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def _cell(s: dict) -> str:
+    n = s["missions"]
+    k = round(s["success_5m"] * n)
+    lo, hi = s["success_5m_ci95"]
+    kc = round(s["crash"] * n)
+    drift = "-" if s["drift_mean"] is None else f"{s['drift_mean']:.2f} {s['drift_unit']}"
+    return f"{k}/{n} ({_pct(lo)}-{_pct(hi)}) | {_pct(s['success_0p5m'])} | {kc}/{n} | {drift}"
+
+
+def markdown_table(c: Campaign, summaries: list[dict], meta: dict) -> str:
+    """The paper's layout: one row per attack; per controller success (5 m, with 95% CI),
+    success (0.5 m), crashes and state drift."""
+    by = {(s["controller"], s["attack"]): s for s in summaries}
+    head = "| attack | " + " | ".join(f"{ctl}: success 5 m (95% CI) | 0.5 m | crash | drift"
+                                     for ctl in c.controllers) + " |"
+    sep = "|---|" + "---|---|---|---|" * len(c.controllers)
+    lines = [f"### {c.name}", "",
+             f"{meta['missions']} missions per cell, seed {meta['seed']}, injection `{meta['injection']}`, "
+             f"{meta['episode_s']:.0f} s episodes, {meta['mode']} ({meta['wall_s']} s wall, "
+             f"{meta['workers']} workers, git {meta['git_revision'][:12]}).", "", head, sep]
+    for e in c.attacks:
+        lines.append(f"| {e.name} | " + " | ".join(_cell(by[(ctl, e.name)]) for ctl in c.controllers) + " |")
+    big = [(ctl, by[(ctl, e.name)]) for e in c.attacks for ctl in c.controllers
+           if by[(ctl, e.name)].get("missions_magnitude_over_5m")]
+    if big:
+        lines += ["", "Success (5 m) among GPS missions whose attack exceeds 5 m (no trivial successes):", ""]
+        for e in c.attacks:
+            cells = []
+            for ctl in c.controllers:
+                s = by[(ctl, e.name)]
+                if s.get("missions_magnitude_over_5m"):
+                    nb = s["missions_magnitude_over_5m"]
+                    cells.append(f"{ctl} {round(s['success_5m_magnitude_over_5m'] * nb)}/{nb}")
+            if cells:
+                lines.append(f"- {e.name}: " + ", ".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+def campaign_as_dict(c: Campaign) -> dict:
+    return asdict(c)
