@@ -164,3 +164,34 @@ def test_attitude_and_body_velocity_setpoints(gcs):
     assert att.roll == pytest.approx(math.radians(10), abs=math.radians(4))
     _setpoint(c, end.x, end.y, -2.5)
     assert _wait_mode(c, 6, 0) is not None
+
+
+@pytest.mark.parametrize("injection", ["estimator", "observation"])
+def test_gps_spoof_by_parameters_for_each_injection_point(tmp_path, injection):
+    """estimator: the autopilot flies the spoofed estimate, so the truth moves away; observation: only the
+    reported position moves (the paper's setting)."""
+    s = Sitl(tmp_path / "sitl.log", "--speed", "4", "--injection", injection, "--truth-on-companion")
+    c = s.connect("api")
+    try:
+        assert command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == 0
+        assert command(c, M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7).result == 0
+        assert _wait_mode(c, 4, 2) is not None and _wait_mode(c, 4, 3, timeout=10) is not None
+        for name, value in (("ATK_DIR", 90.0), ("ATK_MAG", 8.0), ("ATK_RATE", 2.0), ("ATK_DUR", 30.0)):
+            c.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+            assert wait_for(c, "PARAM_VALUE", lambda m, n=name: m.param_id == n, 3) is not None
+        c.mav.param_set_send(1, 1, b"ATK_ENABLE", 1.4e-45, M.MAV_PARAM_TYPE_INT32)
+        assert wait_for(c, "STATUSTEXT", lambda m: m.text.startswith("ATTACK START gps drift"), 3) is not None
+        time.sleep(2.5)  # 10 s simulated: the 8 m offset is complete and the loops have settled
+        drain(c)
+        est = wait_for(c, "GLOBAL_POSITION_INT")
+        truth = wait_for(c, "HIL_STATE_QUATERNION")
+        est_e = DEFAULT_HOME.to_local(est.lat / 1e7, est.lon / 1e7, DEFAULT_HOME.alt)[1]
+        true_e = DEFAULT_HOME.to_local(truth.lat / 1e7, truth.lon / 1e7, DEFAULT_HOME.alt)[1]
+        assert est_e - true_e == pytest.approx(8.0, abs=1.5)
+        if injection == "estimator":
+            assert true_e < -6.0 and abs(est_e) < 2.0  # dragged west; still believes it is at the hold point
+        else:
+            assert abs(true_e) < 1.0 and est_e > 6.5  # holds its true position; reports the spoof
+    finally:
+        c.close()
+        s.stop()

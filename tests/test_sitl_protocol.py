@@ -124,8 +124,10 @@ def test_request_message_and_legacy_capabilities(api):
         assert command(api, cmd, p1).result == M.MAV_RESULT_ACCEPTED
         v = wait_for(api, "AUTOPILOT_VERSION", timeout=3)
         assert v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 and v.flight_sw_version >> 24 == 1
-    assert command(api, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION).result == 0
-    assert wait_for(api, "HOME_POSITION", timeout=3) is not None
+    for cmd, p1 in ((M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION), (M.MAV_CMD_GET_HOME_POSITION, 0)):
+        assert command(api, cmd, p1).result == 0
+        home = wait_for(api, "HOME_POSITION", timeout=3)
+        assert abs(home.latitude / 1e7 - 47.397742) < 1e-5 and abs(home.altitude / 1000 - 488.0) < 0.5
     assert command(api, M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE).result == 0
     mi = wait_for(api, "MESSAGE_INTERVAL", timeout=3)
     assert mi.message_id == M.MAVLINK_MSG_ID_ATTITUDE and mi.interval_us == 10000
