@@ -42,6 +42,7 @@ def mission_setup(c, k: int) -> tuple[float, np.ndarray]:
 
     env = make_env({"attack": "none", "injection": c.injection, "episode_s": c.episode_s,
                     "setpoint_base": c.setpoint_base})
+    env.reset(seed=c.seed)  # as in-process: the first reset seeds the simulator and draws differently
     env.unwrapped.forced_schedule = AttackSchedule([])
     env.reset(seed=c.seed + k)
     alt = -float(env.unwrapped.sim.truth.pos[2])
@@ -87,7 +88,7 @@ def fly_once(c, controller: str, k: int, schedule: AttackSchedule, workdir: Path
     logs.mkdir(exist_ok=True)
     daemon_cmd = [sys.executable, "-m", "armor_mav.cli", "connect", f"udpin:127.0.0.1:{api_remote}",
                   "--controller", controller, "--takeoff", f"{alt:.3f}",
-                  "--goal", f"{goal[0]:.4f},{goal[1]:.4f},{goal[2]:.4f}", "--fly-for", str(c.episode_s),
+                  f"--goal={goal[0]:.4f},{goal[1]:.4f},{goal[2]:.4f}", "--fly-for", str(c.episode_s),
                   "--log-dir", str(logs), "--quiet"]
     sitl = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
