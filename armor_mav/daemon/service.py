@@ -39,6 +39,7 @@ from armor_mav.flightlog import LOG_ERROR, LOG_INFO, LOG_WARNING, FlightLog, fli
 from armor_mav.observation import CONTROL_HZ, observation_from_mavlink, setpoint_from_action
 
 POSITION_MASK = 2552  # x, y, z and yaw used (PX4 / MAVSDK set_position_ned)
+VELOCITY_MASK = 3527  # vx, vy, vz only
 MSG_IDS = {"LOCAL_POSITION_NED": 32, "ATTITUDE": 30, "GLOBAL_POSITION_INT": 33, "EXTENDED_SYS_STATE": 245,
            "HOME_POSITION": 242, "GPS_GLOBAL_ORIGIN": 49, "HIGHRES_IMU": 105, "ATTITUDE_QUATERNION": 31,
            "ODOMETRY": 331}
@@ -53,6 +54,10 @@ SEVERITY = {"info": mavlink.MAV_SEVERITY_INFO, "notice": mavlink.MAV_SEVERITY_NO
 DISCOVER, SETUP, TAKEOFF, PRESTREAM, ACTIVE, HANDBACK, DONE, YIELDED = (
     "discover", "setup", "takeoff", "prestream", "active", "handback", "done", "yielded")
 EXIT_OK, EXIT_ERROR, EXIT_REFUSED, EXIT_LINK_LOST, EXIT_YIELDED = 0, 1, 2, 3, 4
+# Phases in which every tick sends a hold setpoint at the current position: proof of life for the
+# autopilot (PX4 accepts setpoints in any mode and applies them only in OFFBOARD), and the clock
+# of a lockstep SITL. Setpoints stop for good once the daemon yields or is done.
+KEEPALIVE_PHASES = (SETUP, TAKEOFF, PRESTREAM, HANDBACK)
 
 
 class Stop(Exception):
@@ -349,10 +354,17 @@ class Daemon:
         if t + 2 < self._next_tick_ms:
             return
         self._next_tick_ms = self._next_tick_ms + period if t - self._next_tick_ms < period else t + period
-        if self.phase in (PRESTREAM, HANDBACK):
+        if self.phase in KEEPALIVE_PHASES:
             self._send_setpoint(self.safety.hold(self.tm.position()))
         elif self.phase == ACTIVE:
             self._control_tick(lp, self.tm.attitude)
+
+    def _send_still(self) -> None:
+        """Zero-velocity setpoint: proof of life before the position is known."""
+        self.send(self.link.mav.set_position_target_local_ned_encode(
+            self.now_ms(), self.tm.sysid or 1, lk.AUTOPILOT_COMP_ID, mavlink.MAV_FRAME_LOCAL_NED, VELOCITY_MASK,
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        self._last_setpoint_wall = time.monotonic()
 
     def _send_setpoint(self, sp: np.ndarray, yaw: float = 0.0) -> None:
         msg = self.link.mav.set_position_target_local_ned_encode(
@@ -467,12 +479,17 @@ class Daemon:
                 self.log.maybe_flush()
             if self.tm.sysid is not None and self.tm.heartbeat_age() > self.cfg.heartbeat_timeout_s:
                 self.request_stop(EXIT_LINK_LOST, f"link lost: no heartbeat for {self.cfg.heartbeat_timeout_s:.0f} s")
-            if self.phase in (PRESTREAM, ACTIVE, HANDBACK):
+            if self.phase in KEEPALIVE_PHASES or self.phase == ACTIVE:
                 age = time.perf_counter() - self.tm.local_rx if self.tm.local_rx else math.inf
                 if age > self.cfg.stale_wall_s:
-                    # no telemetry: keep the autopilot on a hold setpoint rather than silent
+                    # no telemetry: keep the autopilot on a hold setpoint rather than silent (this also
+                    # starts a lockstep SITL that waits for setpoints before it sends anything)
                     if time.monotonic() - self._last_setpoint_wall > 0.1:
-                        self._send_setpoint(self.safety.hold(self.tm.position()))
+                        pos = self.tm.position()
+                        if pos is None:
+                            self._send_still()
+                        else:
+                            self._send_setpoint(self.safety.hold(pos))
                     if not self._stale_reported and self.phase == ACTIVE:
                         self._stale_reported = True
                         self.statustext("ARMOR hold: telemetry stale", "warning")
