@@ -376,7 +376,15 @@ class Handlers:
         self.srv.note_setpoint()
 
     def on_position_target_local(self, m) -> None:
-        self._setpoint(lambda: position_target_local(m, self.sim.control_estimate))
+        self._setpoint(lambda: self._from_telemetry_frame(position_target_local(m, self.sim.control_estimate)))
+
+    def _from_telemetry_frame(self, target):
+        """With injection="observation" only the telemetry is spoofed, so a client's local-NED position
+        setpoint is expressed in the spoofed frame; map it into the frame the autopilot flies in (the
+        same offset the in-process env applies with setpoint_base="control"). Identity otherwise."""
+        if self.sim.injection == "observation" and target.pos is not None:
+            target.pos = target.pos + (self.sim.control_estimate.pos - self.sim.estimate.pos)
+        return target
 
     def on_position_target_global(self, m) -> None:
         self._setpoint(lambda: position_target_global(m, self.srv.origin, self.sim.autopilot.home[2]))
