@@ -4,7 +4,8 @@
 
 Measured in one run, on this machine:
   1. bare in-process ``Simulation.step`` (no MAVLink): its real-time factor is the ceiling;
-  2. ``armor-mav sitl --speed 1000`` (flat out) with both default links and ground truth on both,
+  2. ``armor-mav sitl --speed 1000`` (flat out, armed and taken off to hover at the start) with both
+     default links and ground truth on both,
      counting every datagram on two UDP listeners: real-time factor and telemetry rates, plus
      the COMMAND_ACK round trip of a REQUEST_MESSAGE sent every 50 ms during the run (I/O must not
      wait on physics);
@@ -35,7 +36,7 @@ def bare_rtf(sim_seconds: float) -> float:
     from simulator.world import Simulation
 
     sim = Simulation("x500", seed=1)
-    sim.reset(airborne_alt=5.0)
+    sim.reset(airborne_alt=2.5)  # hovering, as the SITL runs after its takeoff
     n = round(sim_seconds / sim.dt)
     t0 = time.perf_counter()
     sim.step(n)
@@ -70,6 +71,9 @@ def sitl_run(speed: float, sim_seconds: float) -> dict:
     probe = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
     request = probe.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                         mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0).pack(probe)
+    nan = float("nan")
+    fly = [probe.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(probe),
+           probe.command_long_encode(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, *[nan] * 7).pack(probe)]
     counts = [Counter(), Counter()]
     first = last = None
     max_ms = 0
@@ -100,6 +104,10 @@ def sitl_run(speed: float, sim_seconds: float) -> dict:
                     off += 12 + plen + (13 if data[off + 2] & 1 else 0)
                 first = first or now
                 last = now
+        if first is not None and fly:  # arm and take off: the run is a hover, like the bare reference
+            for f in fly:
+                listeners[0].sendto(f, ("127.0.0.1", api_bind))
+            fly = []
         if first is not None and now >= next_probe and sent_at is None:
             listeners[0].sendto(request, ("127.0.0.1", api_bind))
             sent_at, next_probe = now, now + 0.05
@@ -123,7 +131,7 @@ def main() -> int:
         bar.update()
         x20 = sitl_run(20.0, min(args.sim_seconds, 30.0))
         bar.update()
-    print(f"\nbare Simulation.step (no MAVLink):   x{bare:6.1f} real time")
+    print(f"\nbare Simulation.step, hovering (no MAVLink): x{bare:6.1f} real time")
     for r in (flat, x20):
         print(f"sitl --speed {r['speed']:<6g} all streams: x{r['rtf']:6.1f} real time "
               f"({r['sim']:.1f} s simulated in {r['wall']:.2f} s wall); ratio vs bare {r['rtf'] / bare:.2f}")

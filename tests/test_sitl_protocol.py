@@ -175,6 +175,10 @@ def test_parameter_list_read_and_every_set(api):
         assert _value(echo) == pytest.approx(new), p.name
         echo = _set_param(api, p.name, p.default, p.kind)
         assert _value(echo) == pytest.approx(p.default), p.name
+    # unknown names are ignored (no PARAM_VALUE), as PX4 does
+    drain(api)
+    api.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, REAL32)
+    assert wait_for(api, "PARAM_VALUE", timeout=1.0) is None
     # read by index; NaN refused
     drain(api)
     api.mav.param_request_read_send(1, 1, b"", 0)
@@ -228,9 +232,20 @@ def test_attack_parameters_drive_the_sensors_and_truth_channel(sitl, api):
         # the attack ends after ATK_DUR and ATK_ENABLE falls back to 0
         end = wait_for(api, "PARAM_VALUE", lambda m: m.param_id == "ATK_ENABLE" and _value(m) == 0, 8)
         assert end is not None
-        # an out-of-range combination is refused (accel magnitude 4 m/s^2 > 1)
+        # an invalid combination is refused (accel has no stair pattern)
         _set_param(api, "ATK_SENSOR", 2, INT32)
-        assert _value(_set_param(api, "ATK_ENABLE", 1, INT32)) == 0
+        drain(api)
+        api.mav.param_set_send(1, 1, b"ATK_ENABLE", struct.unpack("<f", struct.pack("<i", 1))[0], INT32)
+        # the reason is longer than one STATUSTEXT: it comes in chunks sharing an id (MAVLink 2)
+        chunks = []
+        while (m := wait_for(api, "STATUSTEXT", lambda m: m.id != 0, 2)) is not None:
+            chunks.append(m)
+            if len(m.text) < 50:
+                break
+        assert _value(_param(api, "ATK_ENABLE")) == 0
+        assert len(chunks) >= 2 and len({m.id for m in chunks}) == 1
+        assert [m.chunk_seq for m in chunks] == list(range(len(chunks)))
+        assert "not defined for accel" in "".join(m.text for m in chunks)
         _set_param(api, "ATK_SENSOR", 0, INT32)
     finally:
         gcs.close()
