@@ -72,8 +72,16 @@ class Sitl:
         return self.proc.returncode
 
 
+def drain(c, max_s: float = 1.0) -> None:
+    """Read away what is queued, so the socket buffer has room (UDP drops datagrams when it is full)."""
+    deadline = time.monotonic() + max_s
+    while time.monotonic() < deadline and c.recv_msg() is not None:
+        pass
+
+
 def command(c, cmd: int, *params: float, timeout: float = 3.0, target_component: int = 1):
     """Send COMMAND_LONG and return its COMMAND_ACK (None on timeout)."""
+    drain(c)
     p = list(params) + [0.0] * (7 - len(params))
     c.mav.command_long_send(1, target_component, cmd, 0, *p)
     deadline = time.monotonic() + timeout
