@@ -16,9 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 
 from simulator.airframe import GRAVITY, Airframe
+from simulator.quiet_pybullet import pybullet as p
 from simulator.rotations import ENU_TO_NED, FLU_TO_FRD, Mat9, Vec3, matrix_from_euler, quaternion_from_matrix
 
 _WORLD = p.WORLD_FRAME  # (pybullet's positional client-id arguments are the cheapest to pass)
