@@ -76,12 +76,15 @@ def test_attack_alerts_confirm_repeat_and_clear():
         p = probs["gps"] if 5 <= t < 25 or 26 <= t < 26.2 else probs["quiet"]
         sigma = np.full(20, 0.1 if t < 5 else 0.3)
         out += [(round(t, 2), a) for a in d.update(t, p, sigma)]
-    texts = [(t, a.text) for t, a in out]
-    assert texts[0] == (5.5, "ARMOR: GPS spoofing suspected (p=0.93)")
-    assert [t for t, a in out if a.event == "suspected"] == [5.5, 15.5]  # repeated every 10 s, not every tick
-    cleared = [t for t, a in out if a.event == "cleared"]
+    gps = [(t, a) for t, a in out if a.kind == "gps"]
+    assert (gps[0][0], gps[0][1].text) == (5.5, "ARMOR: GPS spoofing suspected (p=0.93)")
+    assert [t for t, a in gps if a.event == "suspected"] == [5.5, 15.5]  # repeated every 10 s, not every tick
+    cleared = [t for t, a in gps if a.event == "cleared"]
     assert len(cleared) == 1 and 25.4 < cleared[0] < 25.6  # the 0.2 s blip at 26 s is not confirmed
-    assert out[0][1].sigma_ratio == pytest.approx(3.0)
+    assert gps[0][1].sigma_ratio == pytest.approx(3.0)
+    # sigma alone: three times its start-of-flight level from 5 s on
+    unc = [(t, a.text) for t, a in out if a.kind == "uncertainty"]
+    assert unc[0] == (5.5, "ARMOR: state uncertainty high (sigma x3.0)") and len(unc) == 4  # 5.5, 15.5, 25.5, 35.5
     assert d.update(50.0, None) == [] and d.update(50.0, [np.nan] * 6) == []
 
 

@@ -3,8 +3,9 @@
 An alert fires when one attack class stays above ``threshold`` for ``confirm_s`` (so one
 noisy tick does not page the pilot); it is repeated at most every ``repeat_s`` while the
 attack lasts and cleared once the probability has stayed below ``clear`` for ``confirm_s``.
-Sigma (mean of the latent's standard deviations) is reported with each alert relative to
-its median over the first seconds of the flight.
+Sigma (mean of the latent's standard deviations) is compared with its median over the first
+``sigma_baseline_s`` of control: each alert carries that ratio, and a ratio above
+``sigma_ratio`` is an alert of its own ("state uncertainty high"), whatever the attack head says.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from armor_mav.observation import ATTACK_CLASSES
 
+UNCERTAINTY = "uncertainty"  # the alert kind raised from sigma alone
 ALERT_NAMES = {
     "gps": "GPS spoofing",
     "gyro": "gyro attack",
@@ -31,6 +33,8 @@ class AlertConfig:
     confirm_s: float = 1.0
     repeat_s: float = 10.0
     sigma_baseline_s: float = 3.0
+    sigma_ratio: float = 2.0  # mean sigma this many times its start-of-flight median: uncertainty alert
+    sigma_clear: float = 1.5
 
 
 @dataclass
@@ -71,39 +75,44 @@ class AttackDetector:
         return s / self._sigma_base if self._sigma_base > 0 else None
 
     def update(self, t: float, attack_probs, sigma=None) -> list[Alert]:
-        """Feed one tick (time in s, probabilities over ATTACK_CLASSES); returns new alerts."""
+        """Feed one tick (time in s, probabilities over ATTACK_CLASSES, latent sigma); returns new alerts."""
         if self._t0 is None:
             self._t0 = t
         ratio = self._sigma_ratio(t, sigma)
-        if attack_probs is None:
-            return []
-        probs = np.asarray(attack_probs, dtype=float)
-        if probs.shape != (len(ATTACK_CLASSES),) or not np.all(np.isfinite(probs)):
-            return []
         out: list[Alert] = []
-        for i, kind in enumerate(ATTACK_CLASSES[1:], start=1):
-            p = float(probs[i])
-            if p >= self.cfg.threshold:
-                self._below_since.pop(kind, None)
-                since = self._above_since.setdefault(kind, t)
-                last = self._active.get(kind)
-                due = last is None or t - last >= self.cfg.repeat_s
-                if t - since >= self.cfg.confirm_s and due:
-                    self._active[kind] = t
-                    out.append(self._make(t, kind, "suspected", p, ratio))
-            else:
-                self._above_since.pop(kind, None)
-                if kind in self._active and p < self.cfg.clear:
-                    since = self._below_since.setdefault(kind, t)
-                    if t - since >= self.cfg.confirm_s:
-                        del self._active[kind]
-                        self._below_since.pop(kind, None)
-                        out.append(self._make(t, kind, "cleared", p, ratio))
+        probs = None if attack_probs is None else np.asarray(attack_probs, dtype=float)
+        if probs is not None and probs.shape == (len(ATTACK_CLASSES),) and np.all(np.isfinite(probs)):
+            for i, kind in enumerate(ATTACK_CLASSES[1:], start=1):
+                out += self._track(t, kind, float(probs[i]), self.cfg.threshold, self.cfg.clear, ratio)
+        if ratio is not None:
+            out += self._track(t, UNCERTAINTY, ratio, self.cfg.sigma_ratio, self.cfg.sigma_clear, ratio)
         return out
+
+    def _track(self, t: float, kind: str, value: float, high: float, low: float, ratio: float | None) -> list[Alert]:
+        """Debounced high/low state of one signal: an alert on confirmed rise (repeated), one on confirmed fall."""
+        if value >= high:
+            self._below_since.pop(kind, None)
+            since = self._above_since.setdefault(kind, t)
+            last = self._active.get(kind)
+            if t - since >= self.cfg.confirm_s and (last is None or t - last >= self.cfg.repeat_s):
+                self._active[kind] = t
+                return [self._make(t, kind, "suspected", value, ratio)]
+            return []
+        self._above_since.pop(kind, None)
+        if kind in self._active and value < low:
+            since = self._below_since.setdefault(kind, t)
+            if t - since >= self.cfg.confirm_s:
+                del self._active[kind]
+                self._below_since.pop(kind, None)
+                return [self._make(t, kind, "cleared", value, ratio)]
+        return []
 
     def _make(self, t: float, kind: str, event: str, p: float, ratio: float | None) -> Alert:
         name = ALERT_NAMES.get(kind, kind)
-        if event == "suspected":
+        if kind == UNCERTAINTY:
+            text = f"ARMOR: state uncertainty high (sigma x{p:.1f})" if event == "suspected" else \
+                "ARMOR: state uncertainty back to normal"
+        elif event == "suspected":
             text = f"ARMOR: {name} suspected (p={p:.2f})"
         else:
             text = f"ARMOR: {name} cleared"
