@@ -99,7 +99,7 @@ class TeacherController(Controller):
 
 
 class StudentState:
-    """The student's recurrent state over one flight: LSTM (h, c) and the previous O_t."""
+    """The student's recurrent state over one flight: LSTM (h, c), the previous O_t and action."""
 
     def __init__(self, student: models.StudentLSTM) -> None:
         self.student = student
@@ -109,10 +109,10 @@ class StudentState:
         self.state: tuple[torch.Tensor, torch.Tensor] | None = None
         self.prev: torch.Tensor | None = None
 
-    def step(self, obs: torch.Tensor) -> dict:
-        """Advance one control step with raw O_t [12]; returns the heads for this step."""
+    def step(self, obs: torch.Tensor, prev_action: torch.Tensor | None = None) -> dict:
+        """Advance one control step with raw O_t [12] and the action executed last step; returns the heads."""
         prev = obs if self.prev is None else self.prev
-        x = self.student.step_input(obs, prev)[None, None]
+        x = self.student.step_input(obs, prev, prev_action)[None, None]
         out, self.state = self.student(x, self.state)
         self.prev = obs
         return {k: v[0, 0] for k, v in out.items()}
@@ -126,14 +126,17 @@ class ArmorController(Controller):
         self.name = name
         self.policy = policy
         self.memory = StudentState(student)
+        self.last_action = torch.zeros(oc.ACTION_DIM)
 
     def reset(self) -> None:
         super().reset()
         self.memory.reset()
+        self.last_action = torch.zeros(oc.ACTION_DIM)
 
     def _act(self, obs, privileged):
-        out = self.memory.step(models.as_tensor(obs))
+        out = self.memory.step(models.as_tensor(obs), self.last_action)
         a = self.policy(out["features"])
+        self.last_action = a.clamp(-1.0, 1.0)
         probs = torch.sigmoid(out["attack"])
         return a.numpy(), {"mu": out["mu"].numpy(), "sigma": torch.exp(0.5 * out["logvar"]).numpy(),
                            "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.numpy().tolist()))}

@@ -93,12 +93,17 @@ class TeacherVAE(nn.Module):
 
 
 class StudentLSTM(nn.Module):
-    """Temporal VAE student over the observation history; input per step [O_t, O_t - O_{t-1}] scaled."""
+    """Temporal VAE student over the observation history.
 
-    def __init__(self, hidden: int = 128, latent: int = LATENT_DIM, delta_gain: float = 10.0) -> None:
+    Input per step: [O_t, delta_gain * (O_t - O_{t-1})] (OBS_SCALE-scaled), and with ``use_action`` the
+    controller's own previous action a_{t-1} (what it commanded explains part of the motion it sees).
+    """
+
+    def __init__(self, hidden: int = 128, latent: int = LATENT_DIM, delta_gain: float = 10.0,
+                 use_action: bool = False) -> None:
         super().__init__()
-        self.hidden, self.latent, self.delta_gain = hidden, latent, delta_gain
-        self.in_dim = 2 * oc.OBS_DIM
+        self.hidden, self.latent, self.delta_gain, self.use_action = hidden, latent, delta_gain, use_action
+        self.in_dim = 2 * oc.OBS_DIM + (oc.ACTION_DIM if use_action else 0)
         self.inp = nn.Sequential(nn.Linear(self.in_dim, hidden), nn.ELU())
         self.lstm = nn.LSTM(hidden, hidden, batch_first=True)
         self.mu = nn.Linear(hidden, latent)
@@ -106,11 +111,15 @@ class StudentLSTM(nn.Module):
         self.attack = nn.Linear(hidden, N_CLASSES)
         self.recon = nn.Linear(hidden, oc.OBS_DIM)
 
-    def step_input(self, obs: torch.Tensor, prev_obs: torch.Tensor) -> torch.Tensor:
-        """Per-step input from raw O_t and O_{t-1} (same shape, [..., 12])."""
+    def step_input(self, obs: torch.Tensor, prev_obs: torch.Tensor,
+                   prev_action: torch.Tensor | None = None) -> torch.Tensor:
+        """Per-step input from raw O_t, O_{t-1} ([..., 12]) and the previous action ([..., 3])."""
         d = obs - prev_obs
         d = torch.cat([d[..., :8], torch.remainder(d[..., 8:9] + torch.pi, 2 * torch.pi) - torch.pi, d[..., 9:]], -1)
-        return torch.cat([scale_obs(obs), self.delta_gain * scale_obs(d)], dim=-1)
+        parts = [scale_obs(obs), self.delta_gain * scale_obs(d)]
+        if self.use_action:
+            parts.append(torch.zeros(*obs.shape[:-1], oc.ACTION_DIM) if prev_action is None else prev_action)
+        return torch.cat(parts, dim=-1)
 
     def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None):
         """x: [B, T, 24] step inputs. Returns dict of heads [B, T, .] and the new LSTM state."""
@@ -121,7 +130,8 @@ class StudentLSTM(nn.Module):
         return out, state
 
     def arch(self) -> dict:
-        return {"hidden": self.hidden, "latent": self.latent, "delta_gain": self.delta_gain}
+        return {"hidden": self.hidden, "latent": self.latent, "delta_gain": self.delta_gain,
+                "use_action": self.use_action}
 
 
 class Policy(nn.Module):

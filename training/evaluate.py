@@ -50,18 +50,26 @@ def mission_schedule(attack: str, seed: int, k: int, attack_start=(2.0, 10.0),
     return AttackSchedule(specs)
 
 
-def _quantity(env, sensor: str) -> np.ndarray:
-    """The true physical quantity an attack on ``sensor`` corrupts."""
+def _state(env) -> np.ndarray:
+    """True position (m), attitude (deg) and velocity (m/s) of the vehicle, 9 numbers."""
     t = env.unwrapped.sim.truth
+    return np.concatenate([t.pos, np.degrees(euler_from_matrix(t.rot)), t.vel])
+
+
+def quantity(trace: np.ndarray, sensor: str) -> np.ndarray:
+    """The true physical quantity an attack on ``sensor`` corrupts, per step, from a :func:`_state` trace."""
     if sensor == "gps":
-        return t.pos.copy()
+        return trace[:, 0:3]
     if sensor == "gyro":
-        return np.degrees(euler_from_matrix(t.rot))
+        return trace[:, 3:6]
     if sensor == "mag":
-        return np.array([math.degrees(euler_from_matrix(t.rot)[2])])
+        return trace[:, 5:6]
     if sensor == "flow":
-        return t.vel.copy()
-    return t.vel.copy()  # accel: differentiated below
+        return trace[:, 6:9]
+    if sensor == "accel":
+        v = trace[:, 6:9]
+        return np.diff(v, axis=0, prepend=v[:1]) * oc.CONTROL_HZ
+    raise ValueError(f"unknown sensor {sensor!r}")
 
 
 def _deviation(sensor: str, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -77,13 +85,13 @@ class Flight:
     success_0p5m: bool
     crashed: bool
     final_distance: float
-    trace: np.ndarray  # [T, k] true attacked quantity per step
+    trace: np.ndarray  # [T, 9] true position, attitude (deg), velocity per step
     active: np.ndarray  # [T] attack active at this step
     magnitude: float = 0.0
     actions: list = field(default_factory=list)
 
 
-def fly(controller, env, seed: int, schedule: AttackSchedule, sensor: str) -> Flight:
+def fly(controller, env, seed: int, schedule: AttackSchedule) -> Flight:
     """One mission; ``controller`` has reset() and act(obs[, privileged])."""
     env.unwrapped.forced_schedule = schedule
     obs, info = env.reset(seed=seed)
@@ -96,47 +104,79 @@ def fly(controller, env, seed: int, schedule: AttackSchedule, sensor: str) -> Fl
         else:
             a, _ = controller.act(obs)
         obs, r, term, trunc, info = env.step(a)
-        trace.append(_quantity(env, sensor))
+        trace.append(_state(env))
         active.append(bool(info["attack_active"]))
         done = term or trunc
-    tr = np.array(trace)
-    if sensor == "accel":
-        tr = np.diff(tr, axis=0, prepend=tr[:1]) * oc.CONTROL_HZ
     return Flight(bool(info["success_5m"]), bool(info["success_0p5m"]), bool(info["crashed"]),
-                  float(info["distance"]), tr, np.array(active))
+                  float(info["distance"]), np.array(trace), np.array(active))
 
 
 def evaluate(controller_name: str, attack: str, missions: int, seed: int = 0, injection: str = "observation",
              setpoint_base: str = "control", episode_s: float = 80.0, weights_dir=None, progress: bool = True,
              controller=None) -> dict:
     """Fly ``missions`` seeded missions with and without ``attack``; returns the metrics dict."""
+    return evaluate_suite(controller_name, [attack], missions, seed, injection, setpoint_base, episode_s,
+                          weights_dir, progress, controller)[0]
+
+
+def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed: int = 0,
+                   injection: str = "observation", setpoint_base: str = "control", episode_s: float = 80.0,
+                   weights_dir=None, progress: bool = True, controller=None) -> list[dict]:
+    """Several attacks on the same missions; each mission's attack-free flight is flown once and is the
+    drift reference of every attack (the mission is identical, only the forced schedule differs)."""
+    import torch
     from tqdm import tqdm
 
     from armor_mav.controllers import load_controller
 
+    torch.set_num_threads(1)  # tiny networks: extra threads only contend on a shared machine
     ctl = controller if controller is not None else load_controller(controller_name, weights_dir)
-    env_cfg = {"attack": "none", "injection": injection, "setpoint_base": setpoint_base, "episode_s": episode_s}
-    env = make_env(env_cfg)
-    sensors = [s.sensor for s in mission_schedule(attack, seed, 0).specs]
-    sensor = sensors[0] if sensors else None
-    rows = []
+    for a in attacks:
+        mission_schedule(a, seed, 0)  # refuse a bad attack before flying anything
+    env = make_env({"attack": "none", "injection": injection, "setpoint_base": setpoint_base, "episode_s": episode_s})
+    env.reset(seed=seed)  # the first reset also seeds the simulator: keep it out of the missions
+    rows: dict[str, list[dict]] = {a: [] for a in attacks}
+    sensors = {a: next((s.sensor for s in mission_schedule(a, seed, 0).specs), None) for a in attacks}
+    total = missions * (len([a for a in attacks if sensors[a]]) + 1)
+    bar = tqdm(total=total, desc=f"{controller_name} / {'+'.join(attacks) if len(attacks) < 3 else 'suite'}",
+               unit="flight", disable=not progress)
     try:
-        for k in tqdm(range(missions), desc=f"{controller_name} / {attack}", unit="mission", disable=not progress):
-            sched = mission_schedule(attack, seed, k)
-            att = fly(ctl, env, seed + k, sched, sensor or "gps")
-            row = {"success_5m": att.success_5m, "success_0p5m": att.success_0p5m, "crashed": att.crashed,
-                   "final_distance": att.final_distance, "drift": None, "magnitude": None}
-            if sensor is not None:
-                ref = fly(ctl, env, seed + k, AttackSchedule([]), sensor)
-                n = min(len(att.trace), len(ref.trace))
-                win = att.active[:n]
-                if win.any():
-                    row["drift"] = float(np.mean(_deviation(sensor, att.trace[:n][win], ref.trace[:n][win])))
-                row["magnitude"] = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
-            rows.append(row)
+        for k in range(missions):
+            ref: list[Flight] = []
+
+            def reference(k=k, ref=ref) -> Flight:
+                if not ref:
+                    ref.append(fly(ctl, env, seed + k, AttackSchedule([])))
+                    bar.update(1)
+                return ref[0]
+
+            for a in attacks:
+                sensor = sensors[a]
+                if sensor is None:
+                    f = reference()
+                    rows[a].append(_row(f, None, None, None))
+                    continue
+                sched = mission_schedule(a, seed, k)
+                att = fly(ctl, env, seed + k, sched)
+                bar.update(1)
+                mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
+                rows[a].append(_row(att, reference(), sensor, mag))
     finally:
+        bar.close()
         env.close()
-    return summarise(controller_name, attack, rows, sensor)
+    return [summarise(controller_name, a, rows[a], sensors[a]) for a in attacks]
+
+
+def _row(att: Flight, ref: Flight | None, sensor: str | None, magnitude: float | None) -> dict:
+    row = {"success_5m": att.success_5m, "success_0p5m": att.success_0p5m, "crashed": att.crashed,
+           "final_distance": att.final_distance, "drift": None, "magnitude": magnitude}
+    if ref is not None:
+        n = min(len(att.trace), len(ref.trace))
+        win = att.active[:n]
+        if win.any():
+            qa, qr = quantity(att.trace[:n], sensor), quantity(ref.trace[:n], sensor)
+            row["drift"] = float(np.mean(_deviation(sensor, qa[win], qr[win])))
+    return row
 
 
 def summarise(controller: str, attack: str, rows: list[dict], sensor: str | None) -> dict:

@@ -32,16 +32,18 @@ def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, 
         obs, info = env.reset(seed=seed + k)
         mem.reset()
         tag = episode_attack_name(env)
-        obs_l, X, Y = [obs], [info["privileged"]], [info["attack_label"]]
+        obs_l, X, Y, P = [obs], [info["privileged"]], [info["attack_label"]], [np.zeros(3)]
+        prev_a = torch.zeros(3)
         total, done = 0.0, False
         while not done:
             with torch.no_grad():
                 l_bar = teacher(models.scale_state(models.as_tensor(obs), models.as_tensor(info["privileged"])))
-                l_stu = mem.step(models.as_tensor(obs))["features"]
+                l_stu = mem.step(models.as_tensor(obs), prev_a)["features"]
                 err += float(torch.sum((l_stu - l_bar) ** 2))
                 n_err += 1
                 a = policy(l_bar if teacher_drives else l_stu).numpy()
             a = np.clip(a + noise * rng.standard_normal(3), -1.0, 1.0)
+            prev_a = models.as_tensor(a)
             obs, r, term, trunc, info = env.step(a)
             total += r
             steps += 1
@@ -50,21 +52,22 @@ def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, 
                 obs_l.append(obs)
                 X.append(info["privileged"])
                 Y.append(info["attack_label"])
+                P.append(a)
         bar.update(len(obs_l))
         curve.add(t0 + steps, total, len(obs_l), tag)
         data.append({"obs": np.array(obs_l, np.float32), "priv": np.array(X, np.float32),
-                     "label": np.array(Y, np.float32)})
+                     "label": np.array(Y, np.float32), "prev_act": np.array(P, np.float32)})
     return data, err / max(n_err, 1), steps
 
 
 def _batch(eps: list[dict]) -> dict[str, torch.Tensor]:
     T = max(len(e["obs"]) for e in eps)
     B = len(eps)
-    out = {k: torch.zeros(B, T, eps[0][k].shape[1]) for k in ("obs", "priv", "label")}
+    out = {k: torch.zeros(B, T, eps[0][k].shape[1]) for k in ("obs", "priv", "label", "prev_act")}
     mask = torch.zeros(B, T)
     for i, e in enumerate(eps):
         n = len(e["obs"])
-        for k in ("obs", "priv", "label"):
+        for k in ("obs", "priv", "label", "prev_act"):
             out[k][i, :n] = torch.from_numpy(e[k])
         mask[i, :n] = 1.0
     out["mask"] = mask
@@ -76,7 +79,7 @@ def latent_error(buffer: list[dict], teacher, student) -> float:
     b = _batch(buffer)
     with torch.no_grad():
         prev = torch.cat([b["obs"][:, :1], b["obs"][:, :-1]], dim=1)
-        out, _ = student(student.step_input(b["obs"], prev))
+        out, _ = student(student.step_input(b["obs"], prev, b["prev_act"]))
         l_bar = teacher(models.scale_state(b["obs"], b["priv"]))
         err = ((out["features"] - l_bar) ** 2).sum(-1)
     return float((err * b["mask"]).sum() / b["mask"].sum())
@@ -94,7 +97,7 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
             b = _batch([buffer[j] for j in order[i:i + B]])
             obs, mask = b["obs"], b["mask"]
             prev = torch.cat([obs[:, :1], obs[:, :-1]], dim=1)
-            x = student.step_input(obs, prev)
+            x = student.step_input(obs, prev, b["prev_act"])
             with torch.no_grad():
                 l_bar = teacher(models.scale_state(obs, b["priv"]))
                 a_bar = policy(l_bar)
@@ -132,7 +135,8 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
     for p in list(teacher.parameters()) + list(policy.parameters()):
         p.requires_grad_(False)
     sc, tc = cfg["student"], cfg["train"]
-    student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]))
+    student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]),
+                                 bool(sc.get("use_action", False)))
     opt = torch.optim.Adam(student.parameters(), lr=float(tc["lr"]))
     ckpt = out / "student_checkpoint.pt"
     start, history, steps, buffer, logs = 0, [], 0, [], {}

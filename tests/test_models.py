@@ -1,0 +1,105 @@
+"""Weight files: shipped ones load with weights_only; corrupt or mismatched ones are refused in one line."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from armor_mav import models
+from armor_mav.controllers import NAMES, load_controller
+
+SHIPPED = sorted(models.WEIGHTS_DIR.glob("*.pt"))
+
+
+def _save_small(tmp_path: Path) -> Path:
+    mods = {"policy": models.Policy(12), "critic": models.SafetyCritic()}
+    models.save_weights(tmp_path / "hrp.pt", "hrp", mods, {"seed": 1, "switch": {"threshold": 0.4}})
+    return tmp_path / "hrp.pt"
+
+
+def test_shipped_weights_exist_and_load_with_weights_only():
+    names = {p.stem for p in SHIPPED}
+    assert {"armor", "baseline-rl", "rarl", "hrp", "armor-zs-gps", "armor-zs-gyro"} <= names
+    for p in SHIPPED:
+        payload = torch.load(p, map_location="cpu", weights_only=True)
+        assert payload["format"] == models.FORMAT
+        rec = json.loads(p.with_suffix(".json").read_text())
+        for key in ("command", "seed", "git_revision", "timesteps", "wall_time_s", "final_metrics"):
+            assert key in rec, (p.name, key)
+        models.load_weights(p)
+    assert sum(p.stat().st_size for p in models.WEIGHTS_DIR.iterdir()) < 5_000_000
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_every_controller_loads_and_acts(name):
+    ctl = load_controller(name)
+    ctl.reset()
+    obs = np.array([5, -3, 2, 0, 0, 0, 0, 0, 0.1, 0, 0, 0], np.float32)
+    priv = np.zeros(34, np.float32)
+    for _ in range(3):
+        a, info = ctl.act(obs, privileged=priv) if ctl.needs_privileged else ctl.act(obs)
+        assert a.shape == (3,) and np.all(np.abs(a) <= 1.0) and np.all(np.isfinite(a))
+    if name.startswith("armor"):
+        assert info["mu"].shape == (20,) and info["sigma"].shape == (20,)
+        assert set(info["attack_probs"]) == {"none", "gps", "gyro", "accel", "mag", "flow"}
+
+
+def test_round_trip_keeps_tensors(tmp_path):
+    p = _save_small(tmp_path)
+    mods, rec = models.load_weights(p)
+    assert rec["switch"]["threshold"] == 0.4
+    x = torch.zeros(1, 12)
+    assert mods["policy"](x).shape == (1, 3)
+
+
+def test_corrupt_file_is_refused(tmp_path):
+    p = _save_small(tmp_path)
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="corrupt|sha256"):
+        models.load_weights(p)
+    p.write_bytes(b"not a torch file at all")
+    with pytest.raises(ValueError, match="corrupt") as e:
+        models.load_weights(p, check_record=False)
+    assert "\n" not in str(e.value)
+
+
+def test_record_mismatch_is_refused(tmp_path):
+    p = _save_small(tmp_path)
+    rec = json.loads(p.with_suffix(".json").read_text())
+    rec["architecture"]["policy"]["hidden"] = 128
+    p.with_suffix(".json").write_text(json.dumps(rec))
+    with pytest.raises(ValueError, match="does not match"):
+        models.load_weights(p)
+    p.with_suffix(".json").unlink()
+    with pytest.raises(ValueError, match="no JSON record"):
+        models.load_weights(p)
+
+
+def test_shape_mismatch_is_refused(tmp_path):
+    p = _save_small(tmp_path)
+    payload = torch.load(p, weights_only=True)
+    payload["state"]["policy"]["net.0.weight"] = torch.zeros(64, 13)
+    torch.save(payload, p)
+    with pytest.raises(ValueError, match=r"net\.0\.weight has shape \(64, 13\)"):
+        models.load_weights(p, check_record=False)
+
+
+def test_cli_refuses_bad_weights_in_one_line(tmp_path):
+    src = models.WEIGHTS_DIR / "baseline-rl.pt"
+    shutil.copyfile(src, tmp_path / "baseline-rl.pt")
+    shutil.copyfile(src.with_suffix(".json"), tmp_path / "baseline-rl.json")
+    (tmp_path / "baseline-rl.pt").write_bytes(b"\x00" * 100)
+    r = subprocess.run([str(Path(sys.executable).parent / "armor-mav"), "evaluate", "--controller", "baseline-rl",
+                        "--attack", "none", "--missions", "1", "--weights-dir", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
+    assert len(lines) == 1 and lines[0].startswith("armor-mav: error:") and "baseline-rl" in lines[0], r.stderr
