@@ -71,6 +71,7 @@ def _garbage(port: int, stop: threading.Event, sent: list[int]) -> None:
         hb = mav.heartbeat_encode(2, 12, 0, HOLD, 4).pack(mav)
         lp = mav.local_position_ned_encode(1, 1e30, float("nan"), -5, 0, 0, 0).pack(mav)
         frames = [bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))),
+                  rng.randbytes(20000),  # oversized
                   hb[: rng.randint(1, len(hb) - 1)],  # truncated
                   bytes([0xFD, 255, 0, 0, 0, 1, 1, 30, 0, 0]) + bytes(255),  # bad length / crc
                   bytes(b ^ 0x5A if i > 9 else b for i, b in enumerate(lp)),  # corrupted payload

@@ -23,6 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink
 COMP_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 AUTOPILOT_COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
 DEFAULT_URL = "udpin:127.0.0.1:14540"
+MAX_DATAGRAM = 4096  # bytes; PX4 packs frames into datagrams of about 1.4 kB, MAVSDK reads 2 kB
 
 PX4 = "px4"
 ARDUPILOT = "ardupilot"
@@ -183,6 +184,10 @@ class Link:
                 break
             rx = time.perf_counter()
             self.bytes_in += len(data)
+            if len(data) > MAX_DATAGRAM:  # no MAVLink sender packs this much; parsing it would stall the loop
+                self.bad_packets += 1
+                out.append(_BadData(bytes(data[:64]), f"oversized datagram ({len(data)} bytes) dropped"))
+                continue
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except Exception as e:  # pymavlink can still raise on odd input; never let it escape
