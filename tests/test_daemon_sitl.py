@@ -208,6 +208,7 @@ def test_sigterm_hands_back_in_land(tmp_path):
     (["connect", "--controller", "no-such-controller"], "controller"),
     (["connect", "--controller", "armor", "--weights-dir", "/nonexistent-weights"], "does not exist"),
     (["connect", "--rate", "1"], "--rate"),
+    (["connect", "--log-dir", "/proc/armor-logs"], "--log-dir"),
 ])
 def test_bad_input_is_one_line_error(args, message, capsys):
     from armor_mav.cli import main

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tomllib
 from pathlib import Path
@@ -94,6 +95,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--rate {rate} out of range (2..200 Hz; PX4 needs more than 2 Hz)")
     if args.takeoff is not None and not 0.5 <= args.takeoff <= 100.0:
         raise ValueError(f"--takeoff {args.takeoff} out of range (0.5..100 m)")
+    if args.log_dir:
+        log_dir = Path(args.log_dir)
+        try:
+            log_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ValueError(f"cannot create --log-dir {log_dir}: {e.strerror or e}") from None
+        if not os.access(log_dir, os.W_OK):
+            raise ValueError(f"--log-dir {log_dir} is not writable")
     ctrl = load(args.controller, args.weights_dir)
     if not 0.0 < args.alert_threshold <= 1.0:
         raise ValueError(f"--alert-threshold {args.alert_threshold} out of range (0..1]")
