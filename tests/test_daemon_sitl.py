@@ -283,3 +283,63 @@ def test_armor_flies_to_goal_and_replays_exactly(tmp_path):
 
     r = replay.rerun(fl, load("armor"))
     assert r["exact"], r
+
+
+class _StallingPid:
+    """pid that stalls once for 1.5 s, as a controller stuck in a slow forward pass would."""
+
+    def __init__(self, stall_at: int) -> None:
+        from armor_mav.daemon.controller import load
+
+        self.inner, self.n, self.stall_at = load("pid"), 0, stall_at
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def act(self, obs):
+        self.n += 1
+        if self.n == self.stall_at:
+            time.sleep(1.5)
+        return self.inner.act(obs)
+
+
+def test_a_stalled_controller_is_covered_by_hold_setpoints(tmp_path):
+    """The hold-guard thread keeps PX4 in OFFBOARD on hold setpoints while the controller is stuck."""
+    import asyncio
+
+    from armor_mav.daemon.link import parse_url
+    from armor_mav.daemon.service import Daemon as Service
+    from armor_mav.daemon.service import DaemonConfig
+
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--seed", "7")
+    gcs = sitl.connect("gcs", source_system=255, source_component=190)
+    modes: list[int] = []
+    stop = threading.Event()
+
+    def watch() -> None:
+        while not stop.is_set():
+            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if hb is not None and hb.get_srcComponent() == 1:
+                modes.append(hb.custom_mode)
+
+    th = threading.Thread(target=watch, daemon=True)
+    th.start()
+    try:
+        cfg = DaemonConfig(url=parse_url(f"udpin:127.0.0.1:{sitl.api_remote}"), waypoints=[(15.0, 0.0, -5.0)],
+                           takeoff_alt=3.0, fly_for_s=8.0, log_dir=tmp_path / "logs", verbose=False)
+        d = Service(cfg, _StallingPid(stall_at=60))
+        code = asyncio.run(asyncio.wait_for(d.run(), 90))
+    finally:
+        stop.set()
+        th.join(2)
+        gcs.close()
+        sitl.stop()
+    assert code == 0, d.summary
+    assert d.summary["guard_holds"] >= 5, d.summary
+    first = modes.index(OFFBOARD)
+    last = len(modes) - 1 - modes[::-1].index(OFFBOARD)
+    assert all(m == OFFBOARD for m in modes[first:last + 1]), modes  # never dropped out of OFFBOARD
+    assert "Failsafe" not in sitl.log()
+    fd = read_flight(d.summary["log"])
+    assert any("hold guard" in m.data["reason"] for m in fd.on("/armor/safety"))
+    assert any("controller late" in str(m.data.get("text")) for m in fd.on("/mavlink/tx/STATUSTEXT"))

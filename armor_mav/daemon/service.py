@@ -21,6 +21,7 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -89,6 +90,7 @@ class DaemonConfig:
     mode_timeout_s: float = 5.0
     takeoff_timeout_s: float = 60.0
     stale_wall_s: float = 0.5  # no LOCAL_POSITION_NED for this long (wall) -> stale
+    guard_s: float = 0.2  # in control, no setpoint for this long (wall) -> the guard thread sends a hold
     status_every_s: float = 5.0
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     alerts: AlertConfig = field(default_factory=AlertConfig)
@@ -134,6 +136,10 @@ class Daemon:
         self._sent_perf = 0.0
         self._acks: dict[int, asyncio.Future] = {}
         self._last_setpoint_wall = 0.0
+        self._send_lock = threading.Lock()
+        self._guard_stop = threading.Event()
+        self.guard_holds = 0
+        self._guard_reported = 0
         self._settle_since: float | None = None
         self._active_since: float | None = None
         self._stale_reported = False
@@ -165,7 +171,8 @@ class Daemon:
 
     def send(self, msg: Any) -> None:
         try:
-            self.link.send(msg)
+            with self._send_lock:  # the hold guard thread sends too
+                self.link.send(msg)
         except (OSError, ValueError) as e:
             self.say(f"send failed: {e}")
             return
@@ -477,6 +484,11 @@ class Daemon:
             await asyncio.sleep(0.05)
             if self.log:
                 self.log.maybe_flush()
+            if self.guard_holds != self._guard_reported:
+                n, self._guard_reported = self.guard_holds - self._guard_reported, self.guard_holds
+                self.statustext("ARMOR hold: controller late", "warning")
+                if self.log:
+                    self.log.write("/armor/safety", {"reason": "controller late (hold guard)", "holds": n})
             if self.tm.sysid is not None and self.tm.heartbeat_age() > self.cfg.heartbeat_timeout_s:
                 self.request_stop(EXIT_LINK_LOST, f"link lost: no heartbeat for {self.cfg.heartbeat_timeout_s:.0f} s")
             if self.phase in KEEPALIVE_PHASES or self.phase == ACTIVE:
@@ -638,6 +650,8 @@ class Daemon:
                 pass
         loops = [self._heartbeat_loop(), self._watchdog_loop()] + ([self._poll_loop()] if polled else [])
         tasks = [asyncio.create_task(self._supervised(c)) for c in loops]
+        guard = threading.Thread(target=self._hold_guard, name="armor-hold-guard", daemon=True)
+        guard.start()
         code, reason = EXIT_OK, "done"
         gc.collect()
         gc.freeze()  # start-up objects (torch, models) leave the collector's view: shorter GC pauses
@@ -653,6 +667,8 @@ class Daemon:
         except Exception as e:
             reason += f"; hand-back failed: {e}"
         self.set_phase(DONE, reason)
+        self._guard_stop.set()
+        guard.join(1.0)
         for t in tasks:
             t.cancel()
         if not polled:
@@ -665,6 +681,25 @@ class Daemon:
         self.say(f"exit {code}: {reason}")
         self._close(code, reason)
         return code
+
+    def _hold_guard(self) -> None:
+        """A thread, so it runs even while the event loop is stuck in a slow controller: in control,
+        if no setpoint went out for ``guard_s``, send the hold setpoint (PX4 would otherwise leave
+        OFFBOARD after COM_OF_LOSS_T). The event loop reports it once it runs again."""
+        while not self._guard_stop.wait(0.02):
+            if self.phase != ACTIVE or time.monotonic() - self._last_setpoint_wall < self.cfg.guard_s:
+                continue
+            sp = self.safety.hold(self.tm.position())
+            msg = self.link.mav.set_position_target_local_ned_encode(
+                self.now_ms(), self.tm.sysid or 1, lk.AUTOPILOT_COMP_ID, mavlink.MAV_FRAME_LOCAL_NED, POSITION_MASK,
+                float(sp[0]), float(sp[1]), float(sp[2]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            try:
+                with self._send_lock:
+                    self.link.send(msg)
+            except (OSError, ValueError):
+                continue
+            self._last_setpoint_wall = time.monotonic()
+            self.guard_holds += 1
 
     async def _supervised(self, loop_coro) -> None:
         """Run a background loop; if it ever fails, that is an internal error: stop and hand back."""
@@ -687,6 +722,7 @@ class Daemon:
                         "latency_p50_us": float(np.percentile(lat, 50)),
                         "latency_p99_us": float(np.percentile(lat, 99)),
                         "alerts": [a.text for a in self.alerts], "safety_holds": self.safety.holds,
+                        "guard_holds": self.guard_holds,
                         "bad_packets": self.link.bad_packets, "log": str(self.log.path) if self.log else None}
         if self.log:
             self.log.metadata("result", self.summary)
