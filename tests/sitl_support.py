@@ -56,6 +56,7 @@ class Sitl:
         port = self.api_remote if which == "api" else self.gcs_remote
         c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=source_system,
                                        source_component=source_component)
+        c.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)  # the kernel caps it at rmem_max
         if c.wait_heartbeat(timeout=10) is None:
             raise RuntimeError("no heartbeat from the sitl")
         return c
@@ -80,7 +81,11 @@ def drain(c, max_s: float = 1.0) -> None:
 
 
 def command(c, cmd: int, *params: float, timeout: float = 3.0, target_component: int = 1):
-    """Send COMMAND_LONG and return its COMMAND_ACK (None on timeout)."""
+    """Send COMMAND_LONG and return its COMMAND_ACK (None on timeout).
+
+    Queued messages are read away first (see :func:`drain`), so do not rely on telemetry that
+    arrived before the call still being there afterwards.
+    """
     drain(c)
     p = list(params) + [0.0] * (7 - len(params))
     c.mav.command_long_send(1, target_component, cmd, 0, *p)

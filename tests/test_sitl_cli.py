@@ -96,10 +96,10 @@ def _lockstep_flight(tmp_path, seed: int, periods: int = 120) -> list[tuple]:
         assert command(c, M.MAV_CMD_NAV_TAKEOFF, *[NAN] * 7).result == 0
         track, last = [], -1
         for k in range(periods):
+            if k == 61:  # (before this period's setpoint: command() reads away queued telemetry first)
+                assert command(c, M.MAV_CMD_DO_SET_MODE, 129, 6, 0).result == 0
             c.mav.set_position_target_local_ned_send(0, 1, 1, 1, 0x09F8, 2.0 if k > 60 else 0.0, 0, -2.5,
                                                      0, 0, 0, 0, 0, 0, 0, 0)
-            if k == 61:
-                assert command(c, M.MAV_CMD_DO_SET_MODE, 129, 6, 0).result == 0
             m = wait_for(c, "LOCAL_POSITION_NED", lambda m, last=last: m.time_boot_ms > last, 5)
             assert m is not None, f"no telemetry for period {k}"
             last = m.time_boot_ms
