@@ -46,7 +46,7 @@ class _Clock:
 
 def bare_pybullet(seconds: float) -> tuple[float, float]:
     """Env steps/s (wall, CPU) of a bare loop: 8 x (applyExternalForce + stepSimulation)."""
-    import pybullet as p
+    from simulator.quiet_pybullet import pybullet as p
 
     c = p.connect(p.DIRECT)
     try:
