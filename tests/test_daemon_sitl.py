@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import random
+import selectors
 import signal
 import socket
 import struct
@@ -28,9 +29,9 @@ POSCTL = 3 << 16
 class Daemon:
     """``armor-mav connect`` as a subprocess against a Sitl's API link."""
 
-    def __init__(self, sitl: Sitl, tmp: Path, *args: str, name: str = "connect") -> None:
+    def __init__(self, sitl: Sitl, tmp: Path, *args: str, name: str = "connect", url: str | None = None) -> None:
         self.out_path, self.log_dir = tmp / f"{name}.out", tmp / f"{name}-logs"
-        cmd = [sys.executable, "-m", "armor_mav.cli", "connect", f"udpin:127.0.0.1:{sitl.api_remote}",
+        cmd = [sys.executable, "-m", "armor_mav.cli", "connect", url or f"udpin:127.0.0.1:{sitl.api_remote}",
                "--log-dir", str(self.log_dir), *args]
         self._out = open(self.out_path, "w")  # noqa: SIM115 - closed in wait()
         self.proc = subprocess.Popen(cmd, stdout=self._out, stderr=subprocess.STDOUT, cwd=REPO,
@@ -184,18 +185,56 @@ def test_pilot_takeover_kill9_and_link_loss(tmp_path):
         sitl.stop()
 
 
-def test_sigterm_hands_back_in_land(tmp_path):
-    """SIGTERM mid-flight with --land-at-end: the daemon hands the vehicle back in LAND and exits 0."""
+def _tcp_relay(sitl: Sitl, stop: threading.Event) -> int:
+    """A TCP server bridged to the SITL's UDP API link (the SITL has no TCP link of its own)."""
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.bind(("127.0.0.1", sitl.api_remote))
+
+    def run() -> None:
+        srv.settimeout(20)
+        conn, _ = srv.accept()
+        sel = selectors.DefaultSelector()
+        sel.register(conn, selectors.EVENT_READ)
+        sel.register(udp, selectors.EVENT_READ)
+        try:
+            while not stop.is_set():
+                for key, _ in sel.select(0.1):
+                    if key.fileobj is udp:
+                        conn.sendall(udp.recv(65535))
+                    else:
+                        data = conn.recv(65535)
+                        if not data:
+                            return
+                        udp.sendto(data, ("127.0.0.1", sitl.api_bind))
+        except OSError:  # the daemon went away
+            pass
+        finally:
+            for sock in (conn, udp, srv):
+                sock.close()
+
+    threading.Thread(target=run, daemon=True).start()
+    return srv.getsockname()[1]
+
+
+def test_sigterm_over_tcp_hands_back_in_land(tmp_path):
+    """Over a tcp: link, SIGTERM mid-flight with --land-at-end: the vehicle is handed back in LAND, exit 0."""
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--seed", "5")
     gcs = sitl.connect("gcs", source_system=255, source_component=190)
+    stop = threading.Event()
     try:
-        d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--goal", "20,0,-5", "--land-at-end")
+        port = _tcp_relay(sitl, stop)
+        d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--goal", "20,0,-5", "--land-at-end",
+                   url=f"tcp:127.0.0.1:{port}")
         assert _wait_mode(gcs, OFFBOARD, 40), d.text()
         d.proc.send_signal(signal.SIGTERM)
         assert d.wait(10) == 0, d.text()
         assert _wait_mode(gcs, (4 << 16) | (6 << 24), 3)
         assert "stopped by SIGTERM" in d.text()
     finally:
+        stop.set()
         gcs.close()
         sitl.stop()
 

@@ -155,6 +155,7 @@ class Link:
         self._set_nonblocking()
         self.bytes_in = 0
         self.bad_packets = 0
+        self.eof = False  # a TCP peer closed the connection
 
     def _set_nonblocking(self) -> None:
         port = getattr(self.conn, "port", None)
@@ -216,6 +217,20 @@ class Link:
                 return b"", None
             except OSError:
                 return b"", None
+        port = getattr(self.conn, "port", None)
+        if isinstance(port, socket.socket):  # udpout, tcp, tcpin: read the socket ourselves
+            if self.eof:
+                return b"", None
+            try:
+                data = port.recv(65535)
+            except (BlockingIOError, InterruptedError):
+                return b"", None
+            except OSError:
+                self.eof = port.type == socket.SOCK_STREAM  # reset or broken connection
+                return b"", None
+            if not data and port.type == socket.SOCK_STREAM:
+                self.eof = True  # the peer closed the TCP connection
+            return data, None
         try:
             data = self.conn.recv(4096)
         except (BlockingIOError, InterruptedError):

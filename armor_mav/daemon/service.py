@@ -211,6 +211,11 @@ class Daemon:
                     self.internal_error = f"{type(e).__name__}: {e}"
                     self.request_stop(EXIT_ERROR, f"internal error: {self.internal_error}")
             msgs.extend(got)
+        if self.link.eof:
+            self.request_stop(EXIT_LINK_LOST, "link lost: the connection was closed")
+            fd = self.link.fileno()
+            if fd is not None:
+                asyncio.get_running_loop().remove_reader(fd)
         if self.log:  # after dispatch, so logging never delays a tick
             wall, perf = time.time_ns(), time.perf_counter()
             for m in msgs:
