@@ -110,3 +110,19 @@ def test_mavsdk_gps_spoof_through_failure_plugin(sitl):
     log = sitl.log()
     assert "ATTACK START gps drift" in log and "ATTACK END gps" in log
     assert r["disarmed"]
+
+
+def test_mavsdk_udpout_is_answered_at_its_own_address(sitl):
+    """MAVSDK sending to the SITL's port (udpout) gets replies at its source address, as PX4 answers the last
+    sender; nothing listens on the link's default remote port in this test."""
+
+    async def run():
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as sdk:
+            await sdk.add_any_connection(f"udpout://127.0.0.1:{sitl.api_bind}")
+            system = await sdk.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            tel, param = TelemetryAsync(system), ParamAsync(system)
+            assert await param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(2.5)
+            return (await _until(tel.subscribe_flight_mode(), lambda m: True, 5)).name
+
+    assert asyncio.run(asyncio.wait_for(run(), 30)) == "HOLD"
