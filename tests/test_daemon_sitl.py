@@ -174,8 +174,9 @@ def test_pilot_takeover_kill9_and_link_loss(tmp_path):
         assert not fd.complete and len(fd.on("/armor/tick")) > 5
         assert replay.summarize(replay.load(d2.mcap()))["ticks"] > 5
 
-        # 3. the SITL goes away: the daemon reports link loss and exits 3
-        d3 = Daemon(sitl, tmp_path, "--controller", "pid", "--goal", "0,0,-6", name="lost")
+        # 3. the SITL goes away: the daemon (this time on a udpout: link) reports link loss and exits 3
+        d3 = Daemon(sitl, tmp_path, "--controller", "pid", "--goal", "0,0,-6", name="lost",
+                    url=f"udpout:127.0.0.1:{sitl.api_bind}")
         assert _wait_mode(gcs, OFFBOARD, 30), d3.text()
         sitl.stop()
         assert d3.wait(15) == 3, d3.text()
