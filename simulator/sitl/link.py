@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 LOCALHOST = "127.0.0.1"
 PROFILES = ("onboard", "normal")
-MAX_DATAGRAM = 1400  # bytes; MAVSDK reads datagrams into a 2 kB buffer
+MAX_DATAGRAM = 1400  # bytes: under one Ethernet MTU, so any client's receive buffer holds a datagram
 _HEADER = struct.Struct("<BBBBBBBHB")
 try:  # the C CRC that pymavlink itself uses when it is installed
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
