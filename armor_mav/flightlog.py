@@ -8,6 +8,7 @@ is greppable and opens in Foxglove without extra plugins. Topics:
     /armor/state, /armor/safety, /armor/alert  daemon phase changes, safety holds, attack alerts
     /sim/ground_truth                        simulation truth (NED) when the SITL sends it
     /foxglove/pose, /foxglove/pose_true      foxglove.PoseInFrame in frame ``map`` (ENU)
+    /foxglove/setpoint, /foxglove/goal       foxglove.PoseInFrame: the setpoint sent, the current goal
     /foxglove/tf                             foxglove.FrameTransform map -> base_link
     /foxglove/gps                            foxglove.LocationFix
     /foxglove/log                            foxglove.Log (STATUSTEXT both ways, alerts)
@@ -68,6 +69,8 @@ FOXGLOVE_SCHEMAS: dict[str, dict] = {
 FOXGLOVE_TOPICS = {
     "/foxglove/pose": "foxglove.PoseInFrame",
     "/foxglove/pose_true": "foxglove.PoseInFrame",
+    "/foxglove/setpoint": "foxglove.PoseInFrame",
+    "/foxglove/goal": "foxglove.PoseInFrame",
     "/foxglove/tf": "foxglove.FrameTransform",
     "/foxglove/gps": "foxglove.LocationFix",
     "/foxglove/log": "foxglove.Log",
@@ -234,15 +237,16 @@ class FlightLog:
         self.write("/foxglove/log", {"timestamp": stamp(t), "level": level, "message": message, "name": name,
                                      "file": "", "line": 0}, t)
 
-    def pose(self, pos_ned, euler, t_ns: int | None = None, truth: bool = False) -> None:
-        """Vehicle pose in Foxglove's ENU ``map`` frame (and the map -> base_link transform)."""
+    def pose(self, pos_ned, euler, t_ns: int | None = None, truth: bool = False, topic: str | None = None) -> None:
+        """A pose in Foxglove's ENU ``map`` frame; the vehicle's estimated pose (the default topic) also
+        goes out as the map -> base_link transform."""
         t = time.time_ns() if t_ns is None else t_ns
         n, e, d = (float(v) for v in pos_ned)
         q = quat_enu_flu(*(float(v) for v in euler))
         p = {"x": e, "y": n, "z": -d}
-        topic = "/foxglove/pose_true" if truth else "/foxglove/pose"
+        topic = topic or ("/foxglove/pose_true" if truth else "/foxglove/pose")
         self.write(topic, {"timestamp": stamp(t), "frame_id": "map", "pose": {"position": p, "orientation": q}}, t)
-        if not truth:
+        if topic == "/foxglove/pose":
             self.write("/foxglove/tf", {"timestamp": stamp(t), "parent_frame_id": "map", "child_frame_id": "base_link",
                                         "translation": p, "rotation": q}, t)
 
@@ -295,8 +299,11 @@ def iter_records(path: str | Path) -> Iterator[Any]:
         yield from StreamReader(f, record_size_limit=256 * 2**20).records
 
 
-def read_flight(path: str | Path) -> FlightData:
-    """Read a flight log; a file cut short by a crash yields everything up to the last whole chunk."""
+def read_flight(path: str | Path, topics: set[str] | None = None) -> FlightData:
+    """Read a flight log; a file cut short by a crash yields everything up to the last whole chunk.
+
+    With ``topics``, only messages on those topics are decoded and kept (long flights stay small).
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such flight log: {path}")
@@ -313,7 +320,7 @@ def read_flight(path: str | Path) -> FlightData:
                     fd.schemas[rec.topic] = schemas[rec.schema_id].name
             elif isinstance(rec, Message):
                 ch = channels.get(rec.channel_id)
-                if ch is None:
+                if ch is None or (topics is not None and ch.topic not in topics):
                     continue
                 try:
                     data = json.loads(rec.data)

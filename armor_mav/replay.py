@@ -66,8 +66,12 @@ def path_length(points: np.ndarray, step: float = PATH_STEP_M) -> float:
     return total + float(np.linalg.norm(pts[-1] - anchor))
 
 
+REPLAY_TOPICS = {"/armor/tick", "/armor/alert", "/armor/state", "/armor/safety", "/sim/ground_truth",
+                 "/mavlink/rx/LOCAL_POSITION_NED", "/mavlink/rx/STATUSTEXT"}
+
+
 def load(path: str | Path) -> Flight:
-    fd = read_flight(path)
+    fd = read_flight(path, REPLAY_TOPICS)
     ticks = [m.data for m in fd.on("/armor/tick")]
     n = len(ticks)
 

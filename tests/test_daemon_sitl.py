@@ -115,7 +115,8 @@ def test_pid_flies_to_goal_through_garbage_and_logs(tmp_path):
                   "/mavlink/rx/ATTITUDE", "/mavlink/rx/STATUSTEXT",
                   "/mavlink/rx/COMMAND_ACK", "/mavlink/tx/SET_POSITION_TARGET_LOCAL_NED", "/mavlink/tx/HEARTBEAT",
                   "/mavlink/tx/COMMAND_LONG", "/mavlink/rx/BAD_DATA", "/sim/ground_truth", "/foxglove/pose",
-                  "/foxglove/pose_true", "/foxglove/tf", "/foxglove/gps", "/foxglove/log"):
+                  "/foxglove/pose_true", "/foxglove/tf", "/foxglove/gps", "/foxglove/log", "/foxglove/setpoint",
+                  "/foxglove/goal"):
         assert fd.on(topic), f"no messages on {topic}"
     assert fd.schemas["/foxglove/pose"] == "foxglove.PoseInFrame"
     assert fd.schemas["/foxglove/gps"] == "foxglove.LocationFix"

@@ -443,6 +443,9 @@ class Daemon:
             self.log.write("/armor/tick", rec)
             if att is not None:
                 self.log.pose(pos, (att.roll, att.pitch, att.yaw))
+            self.log.pose(verdict.setpoint, (0.0, 0.0, 0.0), topic="/foxglove/setpoint")
+            if reset or self.ticks % 30 == 0:
+                self.log.pose(goal, (0.0, 0.0, 0.0), topic="/foxglove/goal")
         self._progress(pos, t_s)
         if self._active_since is None:
             self._active_since = t_s
