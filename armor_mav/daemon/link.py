@@ -12,6 +12,7 @@ import os
 import re
 import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -173,34 +174,41 @@ class Link:
         self.mav.srcSystem = sysid
 
     def read(self, max_packets: int = 256) -> list[Any]:
-        """Parse everything waiting on the link; returns messages and BAD_DATA objects.
+        """Parse everything waiting on the link; returns messages and BAD_DATA objects."""
+        return list(self.messages(max_packets))
 
-        Each message carries the sender address as ``_armor_addr`` (UDP server links) and the
-        ``time.perf_counter()`` at which its bytes were read as ``_armor_rx``.
+    def messages(self, max_packets: int = 256) -> Iterator[Any]:
+        """Messages (and BAD_DATA objects) as they are parsed, one datagram / read at a time.
+
+        Each carries the sender address as ``_armor_addr`` (UDP server links) and the
+        ``time.perf_counter()`` at which its bytes were read as ``_armor_rx``. A datagram holding
+        several frames yields each as soon as it is parsed, so a tick never waits for the rest.
         """
-        out: list[Any] = []
         for _ in range(max_packets):
             data, addr = self._recv()
             if not data:
-                break
+                return
             rx = time.perf_counter()
             self.bytes_in += len(data)
             if len(data) > MAX_DATAGRAM:  # no MAVLink sender packs this much; parsing it would stall the loop
                 self.bad_packets += 1
-                out.append(_BadData(bytes(data[:64]), f"oversized datagram ({len(data)} bytes) dropped"))
+                yield _BadData(bytes(data[:64]), f"oversized datagram ({len(data)} bytes) dropped")
                 continue
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception as e:  # pymavlink can still raise on odd input; never let it escape
-                self.bad_packets += 1
-                out.append(_BadData(bytes(data), f"parser error: {e}"))
-                continue
-            for m in msgs:
+            chunk: bytes | list = data
+            while True:
+                try:
+                    m = self.mav.parse_char(chunk)
+                except Exception as e:  # pymavlink can still raise on odd input; never let it escape
+                    self.bad_packets += 1
+                    yield _BadData(bytes(data), f"parser error: {e}")
+                    break
+                if m is None:
+                    break
+                chunk = b""
                 if m.get_type() == "BAD_DATA":
                     self.bad_packets += 1
                 m._armor_addr, m._armor_rx = addr, rx
-                out.append(m)
-        return out
+                yield m
 
     def add_peer(self, msg: Any) -> None:
         """Answer the sender of ``msg`` from now on (UDP server links only; call for the autopilot)."""

@@ -196,21 +196,21 @@ class Daemon:
     # ================================================================ receive
     def _on_readable(self) -> None:
         msgs: list[Any] = []
-        for _ in range(256):  # one datagram at a time: a tick never waits behind a batch
+        it = self.link.messages(256)
+        while True:  # each message is handled as soon as it is parsed: a tick never waits behind a batch
             try:
-                got = self.link.read(max_packets=1)
+                m = next(it, None)
             except Exception as e:  # never crash on what arrives
                 self.say(f"read error ignored: {e}")
                 break
-            if not got:
+            if m is None:
                 break
-            for m in got:
-                try:
-                    self._dispatch(m)
-                except Exception as e:  # a bug of ours while handling a message
-                    self.internal_error = f"{type(e).__name__}: {e}"
-                    self.request_stop(EXIT_ERROR, f"internal error: {self.internal_error}")
-            msgs.extend(got)
+            try:
+                self._dispatch(m)
+            except Exception as e:  # a bug of ours while handling a message
+                self.internal_error = f"{type(e).__name__}: {e}"
+                self.request_stop(EXIT_ERROR, f"internal error: {self.internal_error}")
+            msgs.append(m)
         if self.link.eof:
             self.request_stop(EXIT_LINK_LOST, "link lost: the connection was closed")
             fd = self.link.fileno()
