@@ -133,3 +133,18 @@ def test_identity_timesync_and_discovery(tmp_path):
     assert got["ts"] and got["ts"][0].tc1 > 0
     topics = read_flight(d.summary["log"]).topics()
     assert {"/mavlink/tx/TIMESYNC", "/mavlink/rx/TIMESYNC", "/armor/timesync"} <= topics
+
+
+def test_port_in_use_is_one_line_error(capsys):
+    import socket
+
+    from armor_mav.cli import main
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    try:
+        assert main(["connect", f"udpin:127.0.0.1:{s.getsockname()[1]}"]) == 2
+    finally:
+        s.close()
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and "Address already in use" in err[0], err
