@@ -31,7 +31,7 @@ from tqdm import tqdm
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from armor_mav.daemon.controller import load  # noqa: E402
+from armor_mav.daemon.controller import fast_act, load  # noqa: E402
 from armor_mav.daemon.link import Link, parse_url  # noqa: E402
 from armor_mav.daemon.service import ACTIVE, Daemon, DaemonConfig, realtime_priority  # noqa: E402
 from armor_mav.observation import CONTROL_HZ, HISTORY_LEN  # noqa: E402
@@ -90,13 +90,14 @@ def ref_act(ctrl, n: int) -> list[float]:
     """The controller alone at the control rate, after filling its history."""
     rng = np.random.default_rng(0)
     ctrl.reset()
+    act = fast_act(ctrl)  # as the daemon calls it
     for _ in range(HISTORY_LEN):
-        ctrl.act(rng.normal(size=12).astype(np.float32))
+        act(rng.normal(size=12).astype(np.float32))
     out = []
     for _ in tqdm(range(n), desc="reference: controller.act", leave=False):
         o = rng.normal(size=12).astype(np.float32)
         t = time.perf_counter()
-        ctrl.act(o)
+        act(o)
         out.append((time.perf_counter() - t) * 1e6)
         time.sleep(1.0 / CONTROL_HZ)
     return out

@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from armor_mav import __version__
 from armor_mav.daemon import link as lk
 from armor_mav.daemon.alerts import AlertConfig, AttackDetector
-from armor_mav.daemon.controller import plain_info
+from armor_mav.daemon.controller import fast_act, plain_info
 from armor_mav.daemon.safety import SafetyConfig, SafetyLayer
 from armor_mav.daemon.telemetry import Telemetry, ned_from_geodetic
 from armor_mav.flightlog import LOG_ERROR, LOG_INFO, LOG_WARNING, FlightLog, flight_filename
@@ -107,6 +107,7 @@ class Daemon:
     def __init__(self, cfg: DaemonConfig, controller: Any, controller_meta: dict[str, Any] | None = None) -> None:
         self.cfg = cfg
         self.ctrl = controller
+        self._act = fast_act(controller)
         self.ctrl_meta = controller_meta or {"controller": cfg.controller}
         self.link = lk.Link(cfg.url)
         self.tm = Telemetry()
@@ -402,7 +403,7 @@ class Daemon:
         c0 = time.perf_counter()
         error = ""
         try:
-            action, info = self.ctrl.act(obs)
+            action, info = self._act(obs)
             action = np.asarray(action, dtype=np.float64).reshape(3)
         except Exception as e:
             action, info, error = np.full(3, np.nan), {}, f"{type(e).__name__}: {e}"
