@@ -67,7 +67,7 @@ def path_length(points: np.ndarray, step: float = PATH_STEP_M) -> float:
 
 
 REPLAY_TOPICS = {"/armor/tick", "/armor/alert", "/armor/state", "/armor/safety", "/sim/ground_truth",
-                 "/mavlink/rx/LOCAL_POSITION_NED", "/mavlink/rx/STATUSTEXT"}
+                 "/mavlink/rx/LOCAL_POSITION_NED", "/mavlink/rx/STATUSTEXT", "/mavlink/tx/STATUSTEXT"}
 
 
 def load(path: str | Path) -> Flight:

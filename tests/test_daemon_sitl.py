@@ -292,7 +292,10 @@ def test_armor_under_gps_spoof_alerts_and_arrives(tmp_path):
     s = replay.summarize(fl)
     p_gps = max(r["attack_probs"][1] for r in fl.ticks)
     assert any(t.startswith("ATTACK START gps") for t in texts), texts
-    assert any(t.startswith("ARMOR: GPS spoofing suspected (p=") for t in texts), (p_gps, texts)
+    # the alert as the daemon sent it to the autopilot (PX4 forwards a companion's STATUSTEXT to the GCS;
+    # armor-mav sitl does not forward between its links)
+    sent = [str(m.data["text"]) for m in fl.data.on("/mavlink/tx/STATUSTEXT")]
+    assert any(t.startswith("ARMOR: GPS spoofing suspected (p=") for t in sent), (p_gps, sent)
     assert s["attacks_detected"] == 1, s
     assert s["final_error_true_m"] < 5.0, s
 
