@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", default="pid", help="controller name (armor, baseline-rl, rarl, hrp, pid, ...)")
     p.add_argument("--weights-dir", help="load learned controllers' weights from here instead of the package")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--goal", help="goal N,E,D in local NED metres (D negative is up), default 0,0,-5")
+    g.add_argument("--goal", help="goal N,E,D in local NED metres (D negative is up), default 0,0,-5; "
+                                  "write --goal=-5,0,-3 when N is negative")
     g.add_argument("--mission", help="TOML or JSON file: waypoints = [[N,E,D], ...], optional acceptance_radius")
     p.add_argument("--takeoff", type=float, metavar="ALT", help="arm and take off to ALT metres first")
     p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default 30, the contract's)")
