@@ -1,4 +1,10 @@
-"""``armor-mav demo``: the README's main job."""
+"""``armor-mav demo``: the README's main job.
+
+By default: start ``armor-mav sitl`` with a GPS-spoofing scenario, fly the shipped ARMOR
+through it with ``armor-mav connect``, then the plain PID under the same attack, and print
+both outcomes; the MCAP logs and replay PNGs stay in ``--out``. ``--scripted`` flies the
+emulated autopilot alone in-process (no MAVLink, no learned controller).
+"""
 
 from __future__ import annotations
 
@@ -8,15 +14,34 @@ from armor_mav import __version__
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    d = sub.add_parser("demo", help="fly a short scripted mission of the emulated autopilot")
-    d.add_argument("--scenario", help="attack scenario TOML (times relative to arming)")
-    d.add_argument("--airframe", default="x500")
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--injection", choices=("estimator", "observation"), default="estimator")
+    d = sub.add_parser("demo", help="ARMOR vs PID through a GPS-spoofing SITL flight (or --scripted)")
+    d.add_argument("--out", default="logs/demo", help="where the flight logs and plots go (default logs/demo)")
+    d.add_argument("--controllers", default="armor,pid", help="comma-separated, flown in this order")
+    d.add_argument("--fly-for", type=float, default=35.0, help="seconds in control per flight")
+    d.add_argument("--scripted", action="store_true",
+                   help="instead: a scripted in-process flight of the emulated autopilot")
+    d.add_argument("--scenario", help="--scripted: attack scenario TOML (times relative to arming)")
+    d.add_argument("--airframe", default="x500", help="--scripted: airframe")
+    d.add_argument("--seed", type=int, default=0, help="--scripted: seed")
+    d.add_argument("--injection", choices=("estimator", "observation"), default="estimator",
+                   help="--scripted: where attacks act")
     d.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.scripted:
+        return _scripted(args)
+    from armor_mav.demo_flight import run_demo
+
+    names = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    if not names:
+        raise ValueError("--controllers needs at least one name")
+    print(f"armor-mav {__version__} demo: GPS spoofing in the SITL, controllers {', '.join(names)}")
+    run_demo(args.out, controllers=names, fly_for=args.fly_for)
+    return 0
+
+
+def _scripted(args: argparse.Namespace) -> int:
     from armor_mav.scripted_flight import fly
 
     r = fly(scenario=args.scenario, airframe=args.airframe, seed=args.seed, injection=args.injection)
