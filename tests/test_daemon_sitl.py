@@ -250,6 +250,8 @@ def test_sigterm_over_tcp_hands_back_in_land(tmp_path):
     (["connect", "--controller", "armor", "--weights-dir", "/nonexistent-weights"], "does not exist"),
     (["connect", "--rate", "1"], "--rate"),
     (["connect", "--log-dir", "/proc/armor-logs"], "--log-dir"),
+    (["connect", "--goal", "10,0,5"], "outside the geofence"),
+    (["connect", "--goal", "500,0,-5"], "outside the geofence"),
 ])
 def test_bad_input_is_one_line_error(args, message, capsys):
     from armor_mav.cli import main

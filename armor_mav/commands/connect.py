@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tomllib
@@ -104,6 +105,12 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"cannot create --log-dir {log_dir}: {e.strerror or e}") from None
         if not os.access(log_dir, os.W_OK):
             raise ValueError(f"--log-dir {log_dir} is not writable")
+    fence = SafetyConfig(fence_radius=args.fence_radius, fence_max_alt=args.fence_alt)
+    for i, (n, e, d) in enumerate(waypoints):
+        if math.hypot(n, e) > fence.fence_radius or not fence.fence_min_alt <= -d <= fence.fence_max_alt:
+            raise ValueError(f"goal {i + 1} ({n:g},{e:g},{d:g}) is outside the geofence (radius "
+                             f"{fence.fence_radius:g} m, altitude {fence.fence_min_alt:g}-{fence.fence_max_alt:g} m; "
+                             "D is negative up)")
     ctrl = load(args.controller, args.weights_dir)
     if not 0.0 < args.alert_threshold <= 1.0:
         raise ValueError(f"--alert-threshold {args.alert_threshold} out of range (0..1]")
@@ -117,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
                        exit_at_goal=args.exit_at_goal, land_at_end=args.land_at_end, fly_for_s=args.fly_for,
                        alerts=AlertConfig(threshold=args.alert_threshold, clear=min(0.4, args.alert_threshold)),
                        discover_timeout_s=args.discover_timeout,
-                       safety=SafetyConfig(fence_radius=args.fence_radius, fence_max_alt=args.fence_alt),
+                       safety=fence,
                        verbose=not args.quiet)
     if args.realtime:
         from armor_mav.daemon.service import realtime_priority
