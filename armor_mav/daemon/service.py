@@ -287,6 +287,7 @@ class Daemon:
                     **self.ctrl_meta}
             self.log = FlightLog(path, meta)
             self.say(f"logging to {path}")
+        self._heartbeat()  # introduce ourselves at once, with the autopilot's system id
 
     def _on_heartbeat(self, hb: Any) -> None:
         prev = self.tm.mode
@@ -478,11 +479,14 @@ class Daemon:
                      f"tick p50 {p50:.0f} us, mode {self.tm.mode}")
 
     # ================================================================ periodic tasks
+    def _heartbeat(self) -> None:
+        self.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                                 0, 0, mavlink.MAV_STATE_ACTIVE))
+
     async def _heartbeat_loop(self) -> None:
         """1 Hz: our HEARTBEAT (onboard controller) and, once the autopilot is known, a TIMESYNC request."""
         while True:
-            self.send(self.link.mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                                     mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE))
+            self._heartbeat()
             if self.tm.sysid is not None:
                 self._timesync_sent = self._clock_ns()
                 self.send(self.link.mav.timesync_encode(0, self._timesync_sent))
