@@ -67,14 +67,18 @@ class PidController(Controller):
 
 
 class ObsPolicyController(Controller):
-    """A PPO policy on scaled O_t (baseline-RL, RARL)."""
+    """A PPO policy on scaled O_t (baseline-RL, RARL), optionally behind a feature MLP (``body``)."""
 
-    def __init__(self, policy: models.Policy, name: str) -> None:
+    def __init__(self, policy: models.Policy, name: str, body: models.ObsBody | None = None) -> None:
         super().__init__()
-        self.policy, self.name = policy, name
+        self.policy, self.name, self.body = policy, name, body
 
     def _act(self, obs, privileged):
-        return self.policy(models.scale_obs(models.as_tensor(obs)))[None].numpy()[0], {}
+        return obs_policy_action(self.policy, self.body, models.scale_obs(models.as_tensor(obs))).numpy(), {}
+
+
+def obs_policy_action(policy: models.Policy, body: models.ObsBody | None, x: torch.Tensor) -> torch.Tensor:
+    return policy(body(x) if body is not None else x)
 
 
 class TeacherController(Controller):
@@ -150,9 +154,9 @@ class HrpController(Controller):
     name = "hrp"
 
     def __init__(self, policy: models.Policy, critic: models.SafetyCritic, threshold: float = 0.5,
-                 release: float = 0.25, hold_steps: int = 15) -> None:
+                 release: float = 0.25, hold_steps: int = 15, body: models.ObsBody | None = None) -> None:
         super().__init__()
-        self.policy, self.critic = policy, critic
+        self.policy, self.critic, self.body = policy, critic, body
         self.threshold, self.release, self.hold_steps = threshold, release, hold_steps
         self.reset()
 
@@ -163,7 +167,7 @@ class HrpController(Controller):
 
     def _act(self, obs, privileged):
         x = models.scale_obs(models.as_tensor(obs))
-        a_task = self.policy(x)
+        a_task = obs_policy_action(self.policy, self.body, x)
         risk = float(torch.sigmoid(self.critic(x, a_task.clamp(-1, 1))))
         if not self.recovering and risk > self.threshold:
             self.recovering, self.calm = True, 0
@@ -199,5 +203,5 @@ def load_controller(name: str, weights_dir: str | Path | None = None) -> Control
     if name == "hrp":
         sw = record.get("switch", {})
         return HrpController(mods["policy"], mods["critic"], float(sw.get("threshold", 0.5)),
-                             float(sw.get("release", 0.25)), int(sw.get("hold_steps", 15)))
-    return ObsPolicyController(mods["policy"], name)
+                             float(sw.get("release", 0.25)), int(sw.get("hold_steps", 15)), mods.get("body"))
+    return ObsPolicyController(mods["policy"], name, mods.get("body"))

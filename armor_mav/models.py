@@ -134,6 +134,23 @@ class StudentLSTM(nn.Module):
                 "use_action": self.use_action}
 
 
+class ObsBody(nn.Module):
+    """baseline-RL's feature MLP on scaled O_t: the teacher encoder's shape, without privileged input,
+    latent heads or auxiliary losses (so the ablation differs from ARMOR only in the encoder)."""
+
+    def __init__(self, hidden: int = 128, out: int = 2 * LATENT_DIM) -> None:
+        super().__init__()
+        self.hidden, self.out = hidden, out
+        self.net = _mlp([oc.OBS_DIM, hidden, hidden, out])
+        self.net.append(nn.ELU())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+    def arch(self) -> dict:
+        return {"hidden": self.hidden, "out": self.out}
+
+
 class Policy(nn.Module):
     """Deterministic actor: the PPO policy's mean action (tanh MLP, as SB3's MlpPolicy)."""
 
@@ -166,7 +183,7 @@ class SafetyCritic(nn.Module):
 
 
 MODULES: dict[str, type[nn.Module]] = {"TeacherVAE": TeacherVAE, "StudentLSTM": StudentLSTM,
-                                       "Policy": Policy, "SafetyCritic": SafetyCritic}
+                                       "Policy": Policy, "SafetyCritic": SafetyCritic, "ObsBody": ObsBody}
 
 
 # ----------------------------------------------------------------------------- weight files

@@ -20,12 +20,13 @@ from tqdm import tqdm
 
 from armor_mav import models
 from armor_mav import observation as oc
-from armor_mav.controllers import HrpController
+from armor_mav.controllers import HrpController, obs_policy_action
 from training.common import Curve, Timer, episode_attack_name, make_env, plot_curve
 from training.rollout import run_episodes
 
 
-def collect(policy: models.Policy, cfg: dict, seed: int, curve: Curve) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def collect(policy: models.Policy, cfg: dict, seed: int, curve: Curve,
+            body: models.ObsBody | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     cc = cfg["critic_data"]
     env = make_env(cfg["env"])
     rng = np.random.default_rng(seed)
@@ -42,7 +43,7 @@ def collect(policy: models.Policy, cfg: dict, seed: int, curve: Curve) -> tuple[
             done, total = False, 0.0
             while not done:
                 with torch.no_grad():
-                    a = policy(models.scale_obs(models.as_tensor(obs))).numpy()
+                    a = obs_policy_action(policy, body, models.scale_obs(models.as_tensor(obs))).numpy()
                 a = np.clip(a + noise * rng.standard_normal(3), -1, 1)
                 xs.append(obs / oc.OBS_SCALE)
                 acts.append(a)
@@ -94,25 +95,31 @@ def fit_critic(X, A, Y, tc: dict, seed: int) -> tuple[models.SafetyCritic, dict]
     with torch.no_grad():
         p = torch.sigmoid(crit(Xt[val], At[val])).numpy()
     yv = Y[val] > 0.5
-    pred = p > float(tc.get("threshold", 0.5))
+    thr = float(tc.get("threshold", 0.5))
+    if "target_false_alarm" in tc and (~yv).any():  # Recovery RL's eps_risk, tuned on held-out flights
+        thr = max(thr, float(np.quantile(p[~yv], 1.0 - float(tc["target_false_alarm"]))))
+    pred = p > thr
     stats = {"samples": int(n), "unsafe_fraction": round(float(Y.mean()), 4),
              "val_accuracy": round(float((pred == yv).mean()), 4),
              "val_recall_unsafe": round(float(pred[yv].mean()) if yv.any() else float("nan"), 4),
-             "val_false_alarm": round(float(pred[~yv].mean()) if (~yv).any() else float("nan"), 4)}
+             "val_false_alarm": round(float(pred[~yv].mean()) if (~yv).any() else float("nan"), 4),
+             "threshold": round(thr, 4)}
     return crit.eval(), stats
 
 
-def run_hrp(cfg: dict, out: Path, task_policy: models.Policy) -> dict:
+def run_hrp(cfg: dict, out: Path, task_policy: models.Policy, body: models.ObsBody | None = None) -> dict:
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     timer = Timer()
     curve = Curve(out / "curve.csv")
     curve.path.unlink(missing_ok=True)
     curve = Curve(out / "curve.csv")
-    X, A, Y = collect(task_policy, cfg, int(cfg["seed"]) * 1000, curve)
+    X, A, Y = collect(task_policy, cfg, int(cfg["seed"]) * 1000, curve, body)
     crit, stats = fit_critic(X, A, Y, cfg["critic"], int(cfg["seed"]))
-    sw = cfg["switch"]
-    ctl = HrpController(task_policy, crit, float(sw["threshold"]), float(sw["release"]), int(sw["hold_steps"]))
+    sw = dict(cfg["switch"])
+    if sw["threshold"] == "auto":  # the critic's held-out threshold; release at half of it
+        sw["threshold"], sw["release"] = stats["threshold"], stats["threshold"] / 2
+    ctl = HrpController(task_policy, crit, float(sw["threshold"]), float(sw["release"]), int(sw["hold_steps"]), body)
 
     def act(obs, info):
         return ctl.act(obs)[0]
@@ -124,4 +131,7 @@ def run_hrp(cfg: dict, out: Path, task_policy: models.Policy) -> dict:
               "env_steps_per_s": round(len(Y) / max(timer.elapsed, 1e-9), 1),
               "switch": {k: sw[k] for k in ("threshold", "release", "hold_steps")},
               "final_metrics": {"critic": stats, "check_all": check}}
-    return {"modules": {"policy": task_policy, "critic": crit}, "record": record}
+    mods = {"policy": task_policy, "critic": crit}
+    if body is not None:
+        mods["body"] = body
+    return {"modules": mods, "record": record}

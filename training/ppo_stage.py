@@ -90,6 +90,11 @@ def export(model: PPO, teacher: bool) -> dict[str, torch.nn.Module]:
         vae_copy = models.TeacherVAE(vae.hidden, vae.latent)
         vae_copy.load_state_dict(vae.state_dict())
         return {"teacher": vae_copy.eval(), "policy": sb3_parts.export_policy(model.policy, 2 * vae.latent)}
+    fx = model.policy.features_extractor
+    if isinstance(fx, sb3_parts.ObsExtractor):
+        body = models.ObsBody(fx.body.hidden, fx.body.out)
+        body.load_state_dict(fx.body.state_dict())
+        return {"body": body.eval(), "policy": sb3_parts.export_policy(model.policy, fx.body.out)}
     return {"policy": sb3_parts.export_policy(model.policy, oc.OBS_DIM)}
 
 
@@ -104,11 +109,13 @@ def teacher_act(mods: dict) -> Callable[[np.ndarray, dict], np.ndarray]:
 
 
 def obs_act(mods: dict) -> Callable[[np.ndarray, dict], np.ndarray]:
-    pol = mods["policy"]
+    from armor_mav.controllers import obs_policy_action
+
+    pol, body = mods["policy"], mods.get("body")
 
     def act(obs, info):
         with torch.no_grad():
-            return pol(models.scale_obs(models.as_tensor(obs)[None]))[0].clamp(-1, 1).numpy()
+            return obs_policy_action(pol, body, models.scale_obs(models.as_tensor(obs)[None]))[0].clamp(-1, 1).numpy()
     return act
 
 

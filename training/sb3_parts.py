@@ -38,6 +38,17 @@ class TeacherExtractor(BaseFeaturesExtractor):
         return self.vae(self.split(obs)[0])
 
 
+class ObsExtractor(BaseFeaturesExtractor):
+    """baseline-RL's feature MLP on scaled O_t (see :class:`armor_mav.models.ObsBody`)."""
+
+    def __init__(self, observation_space, hidden: int = 128, out: int = 2 * models.LATENT_DIM) -> None:
+        super().__init__(observation_space, features_dim=out)
+        self.body = models.ObsBody(hidden, out)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.body(obs)
+
+
 class TeacherPolicy(ActorCriticPolicy):
     """ActorCriticPolicy whose optimiser step also applies the teacher VAE's loss."""
 
@@ -118,6 +129,9 @@ def policy_kwargs(cfg: dict, teacher: bool) -> dict:
     if teacher:
         kw["features_extractor_class"] = TeacherExtractor
         kw["features_extractor_kwargs"] = {"hidden": int(cfg["encoder_hidden"]), "latent": int(cfg["latent"])}
+    elif cfg.get("body_hidden"):
+        kw["features_extractor_class"] = ObsExtractor
+        kw["features_extractor_kwargs"] = {"hidden": int(cfg["body_hidden"]), "out": int(cfg["body_out"])}
     return kw
 
 

@@ -113,7 +113,7 @@ def run(stage: str, command: str, config: str | None = None, runs_dir: Path | No
         tmods, trec = models.load_weights(tpath)
         from training.hrp import run_hrp
 
-        r = run_hrp(cfg, out, tmods["policy"])
+        r = run_hrp(cfg, out, tmods["policy"], tmods.get("body"))
         rec = _record(cfg, command, r["record"])
         rec["task_policy"] = {"from": str(tpath.relative_to(runs.parent)) if runs.parent in tpath.parents
                               else str(tpath), "timesteps": trec.get("timesteps"),
