@@ -389,3 +389,51 @@ def test_a_stalled_controller_is_covered_by_hold_setpoints(tmp_path):
     fd = read_flight(d.summary["log"])
     assert any("hold guard" in m.data["reason"] for m in fd.on("/armor/safety"))
     assert any("controller late" in str(m.data.get("text")) for m in fd.on("/mavlink/tx/STATUSTEXT"))
+
+
+def test_mavsdk_ground_station_takes_over(tmp_path):
+    """A MAVSDK ground station (the PyPI binding and its C++ core) presses Hold: the daemon yields, exit 4."""
+    import asyncio
+
+    mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--seed", "8")
+
+    async def pilot(d: Daemon) -> list[str]:
+        cfg = mavsdk_asyncio.Configuration.create_with_component_type(mavsdk_asyncio.ComponentType.GROUND_STATION)
+        async with mavsdk_asyncio.Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{sitl.gcs_remote}")
+            system = await sdk.first_autopilot(timeout_s=10.0)
+            tel, action = TelemetryAsync(system), ActionAsync(system)
+
+            async def mode_is(name: str, timeout: float) -> None:
+                async def wait() -> None:
+                    async for m in tel.subscribe_flight_mode():
+                        if m.name == name:
+                            return
+                await asyncio.wait_for(wait(), timeout)
+
+            await mode_is("OFFBOARD", 40)
+            await action.hold()
+            await mode_is("HOLD", 5)
+            for _ in range(150):  # the daemon exits within 15 s
+                if d.proc.poll() is not None:
+                    break
+                await asyncio.sleep(0.1)
+            modes = []
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end:  # and never takes the vehicle back
+                modes.append((await asyncio.wait_for(anext(aiter(tel.subscribe_flight_mode())), 5)).name)
+                await asyncio.sleep(0.3)
+            return modes
+
+    try:
+        d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--goal", "30,0,-5")
+        modes = asyncio.run(asyncio.wait_for(pilot(d), 90))
+        assert d.wait(5) == 4, d.text()
+    finally:
+        sitl.stop()
+    assert modes and set(modes) == {"HOLD"}, modes
+    assert "yielding, mode is HOLD" in d.text()
