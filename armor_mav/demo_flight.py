@@ -118,3 +118,21 @@ def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), we
         printer(f"attack announced by the SITL: {a[0]['text']} (from {a[0]['start']:.1f} s, {end}; "
                 "times on the autopilot clock)")
     return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m armor_mav.demo_flight [--out DIR]``: the comparison on its own."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description="ARMOR vs pid through the GPS-spoofing scenario (SITL + connect)")
+    ap.add_argument("--out", default="logs/demo", help="where the flight logs and PNGs go")
+    ap.add_argument("--weights-dir", help="learned controllers' weights (default: the package's)")
+    ap.add_argument("--fly-for", type=float, default=35.0, help="seconds in control per flight")
+    ap.add_argument("--controllers", default="armor,pid", help="comma-separated, first one is the main")
+    a = ap.parse_args(argv)
+    run_demo(a.out, tuple(c for c in a.controllers.split(",") if c), a.weights_dir, a.fly_for)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
