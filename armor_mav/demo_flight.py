@@ -10,7 +10,6 @@ by hand, as subprocesses over real UDP; the logs and a replay PNG stay in ``out_
 from __future__ import annotations
 
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from armor_mav import replay
+from armor_mav.ports import free_udp_ports
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "simulator" / "scenarios" / "gps_drift.toml"
@@ -36,16 +36,6 @@ class DemoResult:
     alerts: list[str]
 
 
-def _free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "armor_mav.cli", *args]
 
@@ -54,7 +44,7 @@ def fly_one(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), takeoff: flo
             scenario: Path = SCENARIO, seed: int = 1, weights_dir: str | None = None, quiet: bool = True,
             timeout: float = 300.0) -> DemoResult:
     """One SITL + connect flight; returns what the flight log says."""
-    bind, remote = _free_ports(2)
+    bind, remote = free_udp_ports(2)
     log_dir = out_dir / controller
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     sitl = subprocess.Popen(_cli("sitl", "--lockstep", "--scenario", str(scenario), "--seed", str(seed),

@@ -28,6 +28,8 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 from tqdm import tqdm
 
+from armor_mav.ports import free_udp_ports
+
 REPO = Path(__file__).resolve().parents[1]
 NAMES = {mid: cls.msgname for mid, cls in mavlink.mavlink_map.items()}
 
@@ -45,18 +47,8 @@ def bare_rtf(sim_seconds: float) -> float:
     return sim_seconds / wall
 
 
-def _free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
 def sitl_run(speed: float, sim_seconds: float) -> dict:
-    api_bind, api_remote, gcs_bind, gcs_remote = _free_ports(4)
+    api_bind, api_remote, gcs_bind, gcs_remote = free_udp_ports(4)
     listeners = []
     for port in (api_remote, gcs_remote):
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

@@ -12,20 +12,9 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from armor_mav.ports import free_udp_ports  # noqa: F401  (re-exported for the tests)
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_udp_ports(n: int) -> list[int]:
-    """n distinct UDP ports that are free on 127.0.0.1 right now."""
-    socks, ports = [], []
-    for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(s.getsockname()[1])
-    for s in socks:
-        s.close()
-    return ports
 
 
 class Sitl:

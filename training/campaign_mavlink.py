@@ -11,7 +11,6 @@ MCAP log: the SITL's ground truth (``--truth-on-companion``) gives the final tru
 from __future__ import annotations
 
 import math
-import socket
 import subprocess
 import sys
 import tempfile
@@ -19,21 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from armor_mav.ports import free_udp_ports
 from simulator.attacks import AttackSchedule
 
 TAKEOFF_SPEED = 1.5  # m/s, the autopilot's MPC_TKO_SPEED
-
-
-def _free_ports(n: int) -> list[int]:
-    socks = []
-    for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
 
 
 def mission_setup(c, k: int) -> tuple[float, np.ndarray]:
@@ -76,7 +64,7 @@ def fly_once(c, controller: str, k: int, schedule: AttackSchedule, workdir: Path
 
     alt, goal = mission_setup(c, k)
     shift = alt / TAKEOFF_SPEED + 2.0  # arming -> take-off -> offboard
-    api_bind, api_remote = _free_ports(2)
+    api_bind, api_remote = free_udp_ports(2)
     scen = workdir / "scenario.toml"
     sitl_cmd = [sys.executable, "-m", "armor_mav.cli", "sitl", "--lockstep", "--lockstep-timeout", "0",
                 "--seed", str(c.seed + k), "--injection", c.injection, "--api-link", f"{api_bind}:{api_remote}",

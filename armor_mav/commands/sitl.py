@@ -36,26 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=run)
 
 
-def _import_pybullet_quietly() -> None:
-    """pybullet prints a build banner on stderr when imported; keep stderr for our one-line errors."""
-    import os
-
-    saved = os.dup(2)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 2)
-            import pybullet  # noqa: F401
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-
-
 def run(args: argparse.Namespace) -> int:
     import signal
 
+    import simulator.quiet_pybullet  # noqa: F401  (pybullet without its stderr banner)
     from armor_mav.cli import UserError
-
-    _import_pybullet_quietly()
     from simulator.sitl import DEFAULT_HOME, SitlConfig, SitlServer, parse_link
     from simulator.sitl.geo import parse_home
     from simulator.sitl.link import LinkSpec
