@@ -81,3 +81,15 @@ def test_reference_flight_is_reproducible():
     finally:
         env.close()
     np.testing.assert_array_equal(a.trace, b.trace)
+
+
+def test_until_attack_end_judges_success_under_attack():
+    """pid believes spoofed GPS: judged when the attack stops, a > 5 m offset is a failure; after recovery
+    (the full 80 s mission) the same mission succeeds."""
+    under = evaluate("pid", "gps", 3, seed=0, progress=False, until_attack_end=True)
+    full = evaluate("pid", "gps", 3, seed=0, progress=False)
+    big = [i for i, m in enumerate(under["per_mission"]) if m["magnitude"] > 6.0]
+    assert big, under["per_mission"]
+    for i in big:
+        assert not under["per_mission"][i]["success_5m"]
+        assert full["per_mission"][i]["success_5m"]

@@ -91,8 +91,9 @@ class Flight:
     actions: list = field(default_factory=list)
 
 
-def fly(controller, env, seed: int, schedule: AttackSchedule) -> Flight:
-    """One mission; ``controller`` has reset() and act(obs[, privileged])."""
+def fly(controller, env, seed: int, schedule: AttackSchedule, until_attack_end: bool = False) -> Flight:
+    """One mission; ``controller`` has reset() and act(obs[, privileged]). With ``until_attack_end`` the
+    mission ends when the (last) attack stops, so success is judged while the vehicle is still spoofed."""
     env.unwrapped.forced_schedule = schedule
     obs, info = env.reset(seed=seed)
     controller.reset()
@@ -106,22 +107,23 @@ def fly(controller, env, seed: int, schedule: AttackSchedule) -> Flight:
         obs, r, term, trunc, info = env.step(a)
         trace.append(_state(env))
         active.append(bool(info["attack_active"]))
-        done = term or trunc
+        done = term or trunc or (until_attack_end and len(active) > 1 and active[-2] and not active[-1])
     return Flight(bool(info["success_5m"]), bool(info["success_0p5m"]), bool(info["crashed"]),
                   float(info["distance"]), np.array(trace), np.array(active))
 
 
 def evaluate(controller_name: str, attack: str, missions: int, seed: int = 0, injection: str = "observation",
              setpoint_base: str = "control", episode_s: float = 80.0, weights_dir=None, progress: bool = True,
-             controller=None) -> dict:
+             controller=None, until_attack_end: bool = False) -> dict:
     """Fly ``missions`` seeded missions with and without ``attack``; returns the metrics dict."""
     return evaluate_suite(controller_name, [attack], missions, seed, injection, setpoint_base, episode_s,
-                          weights_dir, progress, controller)[0]
+                          weights_dir, progress, controller, until_attack_end)[0]
 
 
 def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed: int = 0,
                    injection: str = "observation", setpoint_base: str = "control", episode_s: float = 80.0,
-                   weights_dir=None, progress: bool = True, controller=None) -> list[dict]:
+                   weights_dir=None, progress: bool = True, controller=None,
+                   until_attack_end: bool = False) -> list[dict]:
     """Several attacks on the same missions; each mission's attack-free flight is flown once and is the
     drift reference of every attack (the mission is identical, only the forced schedule differs)."""
     import torch
@@ -157,14 +159,17 @@ def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed
                     rows[a].append(_row(f, None, None, None))
                     continue
                 sched = mission_schedule(a, seed, k)
-                att = fly(ctl, env, seed + k, sched)
+                att = fly(ctl, env, seed + k, sched, until_attack_end)
                 bar.update(1)
                 mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
                 rows[a].append(_row(att, reference(), sensor, mag))
     finally:
         bar.close()
         env.close()
-    return [summarise(controller_name, a, rows[a], sensors[a]) for a in attacks]
+    res = [summarise(controller_name, a, rows[a], sensors[a]) for a in attacks]
+    for r in res:
+        r["until_attack_end"] = until_attack_end
+    return res
 
 
 def _row(att: Flight, ref: Flight | None, sensor: str | None, magnitude: float | None) -> dict:

@@ -29,15 +29,16 @@ def _one(args: tuple) -> list[dict]:
     torch.set_num_threads(1)
     from training.evaluate import evaluate_suite
 
-    name, attacks, missions, seed, out = args
-    res = evaluate_suite(name, list(attacks), missions, seed)
+    name, attacks, missions, seed, out, until_end = args
+    res = evaluate_suite(name, list(attacks), missions, seed, until_attack_end=until_end)
     Path(out).mkdir(parents=True, exist_ok=True)
     (Path(out) / f"{name}.json").write_text(json.dumps(res, indent=1) + "\n")
     return res
 
 
-def table(missions: int, seed: int, workers: int, out: Path, controllers=CONTROLLERS, attacks=ATTACKS) -> str:
-    jobs = [(c, attacks, missions, seed, str(out)) for c in controllers]
+def table(missions: int, seed: int, workers: int, out: Path, controllers=CONTROLLERS, attacks=ATTACKS,
+          until_attack_end: bool = False) -> str:
+    jobs = [(c, attacks, missions, seed, str(out), until_attack_end) for c in controllers]
     with ProcessPoolExecutor(max_workers=workers) as ex:
         list(ex.map(_one, jobs))
     results = [json.loads((out / f"{c}.json").read_text()) for c in CONTROLLERS if (out / f"{c}.json").is_file()]
@@ -125,10 +126,12 @@ def main() -> None:
     t.add_argument("--workers", type=int, default=2)
     t.add_argument("--out", default=str(RUNS_DIR / "eval"))
     t.add_argument("--controllers", default=",".join(CONTROLLERS))
+    t.add_argument("--until-attack-end", action="store_true", help="missions end when their attack stops")
     sub.add_parser("curves")
     a = ap.parse_args()
     if a.cmd == "table":
-        print(table(a.missions, a.seed, a.workers, Path(a.out), tuple(a.controllers.split(","))))
+        print(table(a.missions, a.seed, a.workers, Path(a.out), tuple(a.controllers.split(",")),
+                    until_attack_end=a.until_attack_end))
     else:
         for p in curves():
             print(p)

@@ -22,6 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--setpoint-base", choices=("control", "telemetry"), default="control",
                    help="setpoint = offset from the autopilot's own estimate (control, as trained) or from telemetry")
     e.add_argument("--episode-s", type=float, default=80.0, help="mission length in seconds (default 80)")
+    e.add_argument("--until-attack-end", action="store_true",
+                   help="end each mission when its attack stops (success judged under attack)")
     e.add_argument("--weights-dir", help="load weights from this folder instead of the package's")
     e.set_defaults(func=run)
 
@@ -39,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
     from training.evaluate import evaluate, format_result
 
     r = evaluate(args.controller, args.attack, args.missions, seed=args.seed, injection=args.injection,
-                 setpoint_base=args.setpoint_base, episode_s=args.episode_s, weights_dir=args.weights_dir)
+                 setpoint_base=args.setpoint_base, episode_s=args.episode_s, weights_dir=args.weights_dir,
+                 until_attack_end=args.until_attack_end)
     print(format_result(r))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
