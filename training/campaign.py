@@ -36,7 +36,8 @@ from pathlib import Path
 from simulator.attacks import AttackSchedule, ScenarioError, schedule_from_dict
 from training import evaluate as ev
 
-KNOWN_KEYS = {"name", "description", "missions", "seed", "injection", "episode_s", "setpoint_base", "controllers",
+KNOWN_KEYS = {"name", "description", "missions", "seed", "injection", "episode_s", "setpoint_base", "until_attack_end",
+              "controllers",
               "attacks", "attack", "plots", "plot_missions"}
 
 
@@ -68,6 +69,7 @@ class Campaign:
     injection: str = "observation"
     episode_s: float = 80.0
     setpoint_base: str = "control"  # as training.evaluate: offsets from the estimate the autopilot flies on
+    until_attack_end: bool = False  # end each attacked mission when its attack stops: success judged under attack
     plots: list[str] = field(default_factory=list)
     plot_missions: int = 3
     source: str = ""
@@ -114,7 +116,8 @@ def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
     c = Campaign(name=data.get("name", path.stem), controllers=ctls, attacks=entries,
                  missions=int(missions or data.get("missions", 20)), seed=int(data.get("seed", 1000)),
                  injection=data.get("injection", "observation"), episode_s=float(data.get("episode_s", 80.0)),
-                 setpoint_base=data.get("setpoint_base", "control"), plots=list(data.get("plots", [])),
+                 setpoint_base=data.get("setpoint_base", "control"),
+                 until_attack_end=bool(data.get("until_attack_end", False)), plots=list(data.get("plots", [])),
                  plot_missions=int(data.get("plot_missions", 3)),
                  source=str(path))
     if c.injection not in ("estimator", "observation"):
@@ -164,7 +167,7 @@ def fly_mission(c: Campaign, controller: str, k: int, keep_traces: bool = False)
             f = ref
         else:
             sched = e.schedule(c.seed, k)
-            f = ev.fly(ctl, env, c.seed + k, sched)
+            f = ev.fly(ctl, env, c.seed + k, sched, until_attack_end=c.until_attack_end)
             mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
             out["rows"][e.name] = ev._row(f, ref, sensor, mag)
         out["rows"][e.name]["final_pos"] = f.trace[-1, 0:3].tolist()
@@ -224,7 +227,8 @@ def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bo
             s["final_positions"] = [r["final_pos"] for r in rows]
             summaries.append(s)
     meta = {"campaign": c.name, "source": c.source, "missions": c.missions, "seed": c.seed,
-            "injection": c.injection, "episode_s": c.episode_s, "mode": "mavlink" if mavlink else "in-process",
+            "injection": c.injection, "episode_s": c.episode_s, "until_attack_end": c.until_attack_end,
+            "mode": "mavlink" if mavlink else "in-process",
             "workers": workers, "wall_s": round(wall, 1),
             "missions_per_minute": round(len(jobs) * (1 + sum(e.sensor() is not None for e in c.attacks))
                                          / max(wall, 1e-9) * 60.0, 1),
@@ -288,7 +292,9 @@ def markdown_table(c: Campaign, summaries: list[dict], meta: dict) -> str:
     sep = "|---|" + "---|---|---|---|" * len(c.controllers)
     lines = [f"### {c.name}", "",
              f"{meta['missions']} missions per cell, seed {meta['seed']}, injection `{meta['injection']}`, "
-             f"{meta['episode_s']:.0f} s episodes, {meta['mode']} ({meta['wall_s']} s wall, "
+             f"{meta['episode_s']:.0f} s episodes"
+             f"{', attacked missions judged when the attack ends' if meta['until_attack_end'] else ''}, "
+             f"{meta['mode']} ({meta['wall_s']} s wall, "
              f"{meta['workers']} workers, git {meta['git_revision'][:12]}).", "", head, sep]
     for e in c.attacks:
         lines.append(f"| {e.name} | " + " | ".join(_cell(by[(ctl, e.name)]) for ctl in c.controllers) + " |")

@@ -74,9 +74,12 @@ def fly_once(c, controller: str, k: int, schedule: AttackSchedule, workdir: Path
         sitl_cmd += ["--scenario", str(scen)]
     logs = workdir / "logs"
     logs.mkdir(exist_ok=True)
+    fly_for = c.episode_s
+    if c.until_attack_end and schedule.specs:
+        fly_for = min(fly_for, max(s.end for s in schedule.specs))
     daemon_cmd = [sys.executable, "-m", "armor_mav.cli", "connect", f"udpin:127.0.0.1:{api_remote}",
                   "--controller", controller, "--takeoff", f"{alt:.3f}",
-                  f"--goal={goal[0]:.4f},{goal[1]:.4f},{goal[2]:.4f}", "--fly-for", str(c.episode_s),
+                  f"--goal={goal[0]:.4f},{goal[1]:.4f},{goal[2]:.4f}", "--fly-for", f"{fly_for:.3f}",
                   "--log-dir", str(logs), "--quiet"]
     sitl = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
