@@ -42,21 +42,21 @@ def table(missions: int, seed: int, workers: int, out: Path, controllers=CONTROL
     with ProcessPoolExecutor(max_workers=workers) as ex:
         list(ex.map(_one, jobs))
     results = [json.loads((out / f"{c}.json").read_text()) for c in CONTROLLERS if (out / f"{c}.json").is_file()]
-    md = markdown(results, missions)
+    md = markdown(results, missions, attacks)
     (out / "table.md").write_text(md)
     return md
 
 
-def markdown(results: list[list[dict]], missions: int) -> str:
+def markdown(results: list[list[dict]], missions: int, attacks=ATTACKS) -> str:
     def pct(x):
         return "-" if x is None else f"{100 * x:.0f}"
 
     lines = [f"Each cell: success at 5 m / success at 0.5 m / crash (%), state drift mean +- std; {missions} missions.",
-             "", "| controller | " + " | ".join(ATTACKS) + " |", "|---" * (len(ATTACKS) + 1) + "|"]
+             "", "| controller | " + " | ".join(attacks) + " |", "|---" * (len(attacks) + 1) + "|"]
     for res in results:
         by = {r["attack"]: r for r in res}
         cells = []
-        for a in ATTACKS:
+        for a in attacks:
             r = by.get(a)
             if r is None:
                 cells.append("")
@@ -65,7 +65,7 @@ def markdown(results: list[list[dict]], missions: int) -> str:
             if r["drift_mean"] is not None:
                 c += f"; {r['drift_mean']:.2f} +- {r['drift_std']:.2f} {r['drift_unit']}"
             if r.get("success_5m_magnitude_over_5m") is not None:
-                c += f"; >5 m: {pct(r['success_5m_magnitude_over_5m'])} of {r['missions_magnitude_over_5m']}"
+                c += f"; >5 m: {pct(r['success_5m_magnitude_over_5m'])}% of {r['missions_magnitude_over_5m']}"
             cells.append(c)
         lines.append(f"| {res[0]['controller']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -127,11 +127,12 @@ def main() -> None:
     t.add_argument("--out", default=str(RUNS_DIR / "eval"))
     t.add_argument("--controllers", default=",".join(CONTROLLERS))
     t.add_argument("--until-attack-end", action="store_true", help="missions end when their attack stops")
+    t.add_argument("--attacks", default=",".join(ATTACKS))
     sub.add_parser("curves")
     a = ap.parse_args()
     if a.cmd == "table":
         print(table(a.missions, a.seed, a.workers, Path(a.out), tuple(a.controllers.split(",")),
-                    until_attack_end=a.until_attack_end))
+                    tuple(a.attacks.split(",")), until_attack_end=a.until_attack_end))
     else:
         for p in curves():
             print(p)
