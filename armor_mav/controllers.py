@@ -24,8 +24,8 @@ import torch
 
 from armor_mav import models
 from armor_mav import observation as oc
+from armor_mav.registry import NAMES
 
-NAMES = ("armor", "armor-teacher", "baseline-rl", "rarl", "hrp", "pid", "armor-zs-gps", "armor-zs-gyro")
 _WEIGHT_FILE = {"armor": "armor", "armor-teacher": "armor", "baseline-rl": "baseline-rl", "rarl": "rarl",
                 "hrp": "hrp", "armor-zs-gps": "armor-zs-gps", "armor-zs-gyro": "armor-zs-gyro"}
 

@@ -6,7 +6,7 @@ import argparse
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from armor_mav.controllers import NAMES
+    from armor_mav.registry import NAMES
 
     e = sub.add_parser("evaluate", help="fly seeded missions with a controller under an attack, print the metrics",
                        description="Success at 5 m and 0.5 m, crash rate and state drift (paired against the same "
