@@ -31,8 +31,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--timesteps must be positive, got {args.timesteps}")
     from training import stages
 
-    command = "armor-mav " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("armor-mav") else \
-        "armor-mav train " + " ".join(a for a in sys.argv[1:] if a != "train")
+    command = "armor-mav " + " ".join(sys.argv[1:])  # recorded in the weights' JSON record
     r = stages.run(args.stage, command, config=args.config, runs_dir=Path(args.runs) if args.runs else None,
                    resume=args.resume, timesteps=args.timesteps,
                    ship_to=Path(args.weights_dir) if args.weights_dir else None, do_ship=args.ship)
