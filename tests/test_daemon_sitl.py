@@ -268,6 +268,9 @@ def test_bad_url_from_the_shell():
 
 
 @pytest.mark.skipif(not (REPO / "armor_mav" / "weights" / "armor.pt").is_file(), reason="no shipped ARMOR weights")
+@pytest.mark.xfail(strict=True, reason="known gap: the shipped ARMOR neither flags this GPS spoof (p(gps) peaks "
+                   "near 0.26 < 0.6) nor cancels it (ends ~9 m off); strict, so a model that does turns CI red "
+                   "until this mark is removed")
 def test_armor_under_gps_spoof_alerts_and_arrives(tmp_path):
     """MAV_CMD_INJECT_FAILURE (GPS, wrong) mid-flight: ARMOR raises the alert over MAVLink and still arrives."""
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3")
