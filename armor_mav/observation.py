@@ -113,7 +113,8 @@ def attack_label(active) -> np.ndarray:
 
 def setpoint_from_action(est_pos_ned, action) -> np.ndarray:
     """Position setpoint (local NED) for a normalised action in [-1, 1]^3."""
-    a = np.clip(np.nan_to_num(np.asarray(action, dtype=np.float64), nan=0.0), -1.0, 1.0)
+    a = np.asarray(action, dtype=np.float64)
+    a = np.where(a != a, 0.0, a).clip(-1.0, 1.0)  # NaN -> 0, +-inf -> +-1 (as nan_to_num + clip, 4x cheaper)
     return np.asarray(est_pos_ned, dtype=np.float64) + ACTION_SCALE * a
 
 

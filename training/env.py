@@ -153,7 +153,7 @@ class GoalReachEnv(gym.Env):
 
     def _info(self, crashed: bool) -> dict:
         st = self.sim.attack_state
-        dist = float(np.linalg.norm(self.sim.truth.pos - self.goal))
+        dist = math.dist(self.sim.truth.pos.tolist(), self.goal.tolist())
         return {
             "true_obs": self.true_obs(),
             "privileged": oc.build_privileged(st),
@@ -173,7 +173,7 @@ class GoalReachEnv(gym.Env):
         return bool(alt < b.min_alt or t.on_ground or alt > b.max_alt or off > b.max_xy or tilt > b.max_tilt)
 
     def step(self, action):
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        a = np.asarray(action, dtype=np.float64).clip(-1.0, 1.0)
         sim = self.sim
         base = sim.control_estimate if self.setpoint_base == "control" else sim.estimate
         sp = oc.setpoint_from_action(base.pos, a)
@@ -183,10 +183,12 @@ class GoalReachEnv(gym.Env):
         crashed = self._crashed()
         t = sim.truth
         c = self.reward_cfg
-        dist = float(np.linalg.norm(t.pos - self.goal))
+        pos = t.pos.tolist()
+        dist = math.dist(pos, self.goal.tolist())
         tilt = math.acos(max(-1.0, min(1.0, t.rot[2, 2])))
-        r = (c.r_goal * math.exp(-c.lam * dist) - c.alpha * float(np.linalg.norm(t.pos - self.prev_pos))
-             - c.beta * tilt - c.gamma * float(np.sum((a - self.prev_action) ** 2)))
+        da = (a - self.prev_action).tolist()
+        r = (c.r_goal * math.exp(-c.lam * dist) - c.alpha * math.dist(pos, self.prev_pos.tolist())
+             - c.beta * tilt - c.gamma * (da[0] * da[0] + da[1] * da[1] + da[2] * da[2]))
         if crashed:
             r -= c.crash_penalty
         self.prev_action = a
