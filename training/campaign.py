@@ -236,7 +236,9 @@ def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bo
     report = {"meta": meta, "results": summaries}
     (out / "results.json").write_text(json.dumps(report, indent=1))
     write_csv(summaries, out / "results.csv")
-    (out / "results.md").write_text(markdown_table(c, summaries, meta))
+    (out / "results.md").write_text(markdown_table(c, summaries, meta) + "\nCompact (success 5 m (95% CI) / 0.5 m / "
+                                    "crash / drift):\n\n" + compact_table(summaries, c.controllers,
+                                                                           [e.name for e in c.attacks]))
     traces = {(r["controller"], r["k"]): r["traces"] for r in results if r.get("traces")}
     if c.plots and traces:
         from training.campaign_plots import plot_errors, plot_trajectories
@@ -311,6 +313,23 @@ def markdown_table(c: Campaign, summaries: list[dict], meta: dict) -> str:
                     cells.append(f"{ctl} {round(s['success_5m_magnitude_over_5m'] * nb)}/{nb}")
             if cells:
                 lines.append(f"- {e.name}: " + ", ".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+def compact_table(summaries: list[dict], controllers: list[str], attacks: list[str]) -> str:
+    """One row per attack, one column per controller; each cell
+    "success 5 m (95% CI) / success 0.5 m / crash / drift mean +- std"."""
+    by = {(s["controller"], s["attack"]): s for s in summaries}
+
+    def cell(s: dict) -> str:
+        lo, hi = s["success_5m_ci95"]
+        d = "-" if s["drift_mean"] is None else f"{s['drift_mean']:.2f} ± {s['drift_std']:.2f} {s['drift_unit']}"
+        return (f"{100 * s['success_5m']:.0f}% ({100 * lo:.0f}-{100 * hi:.0f}) / {100 * s['success_0p5m']:.0f}% / "
+                f"{100 * s['crash']:.0f}% / {d}")
+
+    lines = ["| attack | " + " | ".join(controllers) + " |", "|---|" + "---|" * len(controllers)]
+    for a in attacks:
+        lines.append(f"| {a} | " + " | ".join(cell(by[(c, a)]) for c in controllers) + " |")
     return "\n".join(lines) + "\n"
 
 
