@@ -297,8 +297,8 @@ def test_armor_under_gps_spoof_alerts_and_arrives(tmp_path):
     s = replay.summarize(fl)
     p_gps = max(r["attack_probs"][1] for r in fl.ticks)
     assert any(t.startswith("ATTACK START gps") for t in texts), texts
-    # the alert as the daemon sent it to the autopilot (PX4 forwards a companion's STATUSTEXT to the GCS;
-    # armor-mav sitl does not forward between its links)
+    # the alert as the daemon sent it to the autopilot (the SITL forwards it to the GCS link too,
+    # tests/test_sitl_forwarding.py)
     sent = [str(m.data["text"]) for m in fl.data.on("/mavlink/tx/STATUSTEXT")]
     assert any(t.startswith("ARMOR: GPS spoofing suspected (p=") for t in sent), (p_gps, sent)
     assert s["attacks_detected"] == 1, s

@@ -113,6 +113,11 @@ class UdpLink:
         self._out.append(frame)
         self.sent += 1
 
+    def queue_raw(self, frame: bytes) -> None:
+        """Queue a frame exactly as another system packed it (forwarding keeps its sender, seq and CRC)."""
+        self._out.append(bytearray(frame))
+        self.sent += 1
+
     def flush(self) -> None:
         """Send the queued frames, several per datagram (as PX4 does), each datagram at most ``MAX_DATAGRAM``."""
         if not self._out:

@@ -35,6 +35,9 @@ M = mavlink
 DEFAULT_HOME = GeoOrigin(47.397742, 8.545594, 488.0)  # PX4 SITL's default (Zurich)
 
 
+FORWARDED = frozenset({"STATUSTEXT"})  # message types passed on between links (PX4 forwards all with -f)
+
+
 def default_links(truth_on_companion: bool = False) -> tuple[LinkSpec, ...]:
     return (LinkSpec(14580, 14540, "onboard", truth_on_companion, "api"),
             LinkSpec(18570, 14550, "normal", True, "gcs"))
@@ -254,10 +257,20 @@ class SitlServer:
         for link in ready:
             i = self.links.index(link)
             for msg in link.receive():
+                if msg.get_type() in FORWARDED and (msg.get_srcSystem(), msg.get_srcComponent()) != (1, 1):
+                    self._forward(i, msg)
                 try:
                     self.handlers.handle(i, msg)
                 except Exception as e:  # noqa: BLE001 - one bad message must never stop the vehicle
                     self.statustext(f"sitl: error handling {msg.get_type()}: {e}"[:200], M.MAV_SEVERITY_ERROR)
+
+    def _forward(self, from_index: int, msg: M.MAVLink_message) -> None:
+        """As PX4's ``-f`` links do: pass a companion's STATUSTEXT on to the other links, unchanged,
+        so a ground station sees e.g. ARMOR's attack alerts."""
+        raw = msg.get_msgbuf()
+        for j, other in enumerate(self.links):
+            if j != from_index:
+                other.queue_raw(raw)
 
     def _after_chunk(self) -> None:
         sim, ap = self.sim, self.sim.autopilot
