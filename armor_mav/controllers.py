@@ -123,27 +123,32 @@ class StudentState:
 
 
 class ArmorController(Controller):
-    """Deployed ARMOR: the LSTM student's latent (mu, sigma) into the stage I policy."""
+    """Deployed ARMOR: the LSTM student's latent (mu, sigma) into the stage I policy.
+
+    It steps numpy copies of the networks (:mod:`armor_mav.inference`, several times faster than torch
+    at batch size one); ``student`` and ``policy`` stay available as the torch modules."""
 
     def __init__(self, student: models.StudentLSTM, policy: models.Policy, name: str = "armor") -> None:
         super().__init__()
+        from armor_mav.inference import NumpyPolicy, NumpyStudent
+
         self.name = name
-        self.policy = policy
-        self.memory = StudentState(student)
-        self.last_action = torch.zeros(oc.ACTION_DIM)
+        self.student, self.policy = student, policy
+        self._student, self._policy = NumpyStudent(student), NumpyPolicy(policy)
+        self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
 
     def reset(self) -> None:
         super().reset()
-        self.memory.reset()
-        self.last_action = torch.zeros(oc.ACTION_DIM)
+        self._student.reset()
+        self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
 
     def _act(self, obs, privileged):
-        out = self.memory.step(models.as_tensor(obs), self.last_action)
-        a = self.policy(out["features"])
-        self.last_action = a.clamp(-1.0, 1.0)
-        probs = torch.sigmoid(out["attack"])
-        return a.numpy(), {"mu": out["mu"].numpy(), "sigma": torch.exp(0.5 * out["logvar"]).numpy(),
-                           "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.numpy().tolist()))}
+        out = self._student.step(obs, self.last_action)
+        a = self._policy(out["features"])
+        self.last_action = np.clip(a, -1.0, 1.0).astype(np.float32)
+        probs = 1.0 / (1.0 + np.exp(-out["attack"].astype(np.float64)))
+        return a, {"mu": out["mu"], "sigma": out["sigma"], "recon": out["recon"],
+                   "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.tolist()))}
 
 
 class HrpController(Controller):

@@ -3,7 +3,7 @@
 - :class:`TeacherVAE` - stage I encoder on s_t = <O_t, X_t>: latent (mu, sigma), attack-type and
   reconstruction heads.
 - :class:`StudentLSTM` - stage II temporal VAE over the observation history (a stateful LSTM carried
-  across the flight), heads latent, attack type and reconstruction of O_t.
+  across the flight), heads latent, attack type and reconstruction of the true (unspoofed) O_t.
 - :class:`Policy` - the PPO actor's mean: an MLP from its input (latent (mu, sigma), or scaled O_t for the
   baselines) to an action in [-1, 1]^3.
 - :class:`SafetyCritic` - HRP's classifier: probability of an unsafe event within a short horizon.
@@ -54,20 +54,31 @@ def _mlp(sizes: list[int], act: type[nn.Module] = nn.ELU) -> nn.Sequential:
 
 
 class TeacherVAE(nn.Module):
-    """Multi-head VAE teacher: s_t -> (mu, logvar), attack logits (from mu), reconstruction of s_t."""
+    """Multi-head VAE teacher: s_t -> (mu, logvar), attack logits (from mu), reconstruction of s_t.
 
-    def __init__(self, hidden: int = 128, latent: int = LATENT_DIM) -> None:
+    With ``corrected`` the encoder reads O_t minus the injected bias X_t carries in place of O_t (with
+    X_t that is the same information as s_t): the teacher then need not learn the subtraction by RL,
+    which 400k PPO steps did not manage (it drifted 6.8 m under GPS spoofing while being given the
+    bias); given both, it still leaned on the spoofed O_t (3.6-4.7 m drift). The decoder still
+    reconstructs s_t.
+    """
+
+    def __init__(self, hidden: int = 128, latent: int = LATENT_DIM, corrected: bool = False) -> None:
         super().__init__()
-        self.in_dim = oc.OBS_DIM + oc.PRIV_DIM
-        self.hidden, self.latent = hidden, latent
+        self.s_dim = oc.OBS_DIM + oc.PRIV_DIM
+        self.in_dim = self.s_dim
+        self.hidden, self.latent, self.corrected = hidden, latent, corrected
         self.body = _mlp([self.in_dim, hidden, hidden])
         self.body.append(nn.ELU())
         self.mu = nn.Linear(hidden, latent)
         self.logvar = nn.Linear(hidden, latent)
         self.attack = nn.Linear(latent, N_CLASSES)
-        self.decoder = _mlp([latent, hidden, self.in_dim])
+        self.decoder = _mlp([latent, hidden, self.s_dim])
 
     def encode(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.corrected:  # scaled O_t minus the scaled bias block of X_t (both in OBS_SCALE units)
+            b0 = oc.OBS_DIM + oc.BIAS_SLICE.start
+            s = torch.cat([s[..., :oc.OBS_DIM] - s[..., b0:b0 + oc.OBS_DIM], s[..., oc.OBS_DIM:]], dim=-1)
         h = self.body(s)
         return self.mu(h), self.logvar(h).clamp(-8.0, 4.0)
 
@@ -89,7 +100,10 @@ class TeacherVAE(nn.Module):
         return {"recon": recon, "kl": kl_weight * kl, "attack": attack}
 
     def arch(self) -> dict:
-        return {"hidden": self.hidden, "latent": self.latent}
+        a = {"hidden": self.hidden, "latent": self.latent}
+        if self.corrected:
+            a["corrected"] = True
+        return a
 
 
 class StudentLSTM(nn.Module):

@@ -33,6 +33,7 @@ OBS_SCALE = np.array([10, 10, 10, 3, 3, 3, 0.5, 0.5, math.pi, 2, 2, 2], dtype=np
 SENSORS = ("gps", "gyro", "accel", "mag", "flow")
 ATTACK_CLASSES = ("none",) + SENSORS
 PRIV_DIM = len(SENSORS) + OBS_DIM + OBS_DIM + 3 + 2
+BIAS_SLICE = slice(17, 29)  # the injected-bias block of X_t, in O_t units
 PRIV_SCALE = np.concatenate(
     [np.ones(5), np.ones(12), OBS_SCALE, np.ones(3), [30.0, 30.0]]
 ).astype(np.float32)
@@ -83,7 +84,7 @@ def build_privileged(attack_state) -> np.ndarray:
         x[SENSORS.index(s)] = 1.0
         for i in CORRUPTS[s]:
             x[5 + i] = 1.0
-    b = x[17:29]
+    b = x[BIAS_SLICE]
     if "gps" in active:
         b[0:3] = attack_state.gps_pos
         b[3:6] = attack_state.gps_vel

@@ -103,3 +103,29 @@ def test_cli_refuses_bad_weights_in_one_line(tmp_path):
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.splitlines() if ln.strip() and "pybullet build time" not in ln]
     assert len(lines) == 1 and lines[0].startswith("armor-mav: error:") and "baseline-rl" in lines[0], r.stderr
+
+
+def test_corrected_teacher_sees_the_observation_minus_its_bias():
+    """With ``corrected`` the encoder's O_t block is O_t - bias: the same true state reported with a 7 m
+    GPS offset (and that offset in X_t) enters the encoder as the unspoofed O_t."""
+    from armor_mav import observation as oc
+
+    torch.manual_seed(0)
+    vae = models.TeacherVAE(32, corrected=True).eval()
+    seen: list[torch.Tensor] = []
+    vae.body[0].register_forward_pre_hook(lambda m, args: seen.append(args[0].clone()))
+    obs = torch.tensor([3.0, -2.0, 1.0, 0.5, 0.0, 0.1, 0.02, -0.01, 0.3, 0.0, 0.0, 0.0])
+    priv = torch.zeros(oc.PRIV_DIM)
+    spoofed_obs, spoofed_priv = obs.clone(), priv.clone()
+    spoofed_obs[:2] += torch.tensor([7.0, -3.0])
+    spoofed_priv[oc.BIAS_SLICE.start:oc.BIAS_SLICE.start + 2] = torch.tensor([7.0, -3.0])
+    with torch.no_grad():
+        vae(models.scale_state(obs, priv))
+        vae(models.scale_state(spoofed_obs, spoofed_priv))
+        plain = models.TeacherVAE(32).eval()
+        plain.body[0].register_forward_pre_hook(lambda m, args: seen.append(args[0].clone()))
+        plain(models.scale_state(spoofed_obs, spoofed_priv))
+    clean_in, spoofed_in, plain_in = (x[:oc.OBS_DIM] for x in seen)
+    torch.testing.assert_close(spoofed_in, clean_in, atol=1e-6, rtol=1e-6)
+    assert not torch.allclose(plain_in, clean_in, atol=1e-3)  # the plain teacher reads the spoofed O_t
+    assert models.TeacherVAE(32).arch() == {"hidden": 32, "latent": 20}  # older records stay valid

@@ -60,7 +60,7 @@ def test_teacher_stage_trains_jointly_and_records(armor_run):
     aux = rec["aux_last"]  # the VAE losses were applied during PPO's optimiser steps
     assert set(aux) == {"recon", "kl", "attack"} and all(np.isfinite(v) for v in aux.values())
     mods, record = models.load_weights(t["model_path"])
-    assert set(mods) == {"teacher", "policy"} and record["seed"] == 0
+    assert set(mods) == {"teacher", "policy"} and record["seed"] == stages.load_config("teacher")["seed"]
 
 
 def test_student_latent_error_falls(armor_run):

@@ -87,7 +87,7 @@ def export(model: PPO, teacher: bool) -> dict[str, torch.nn.Module]:
     """The deployable modules of a trained model (no SB3 needed to run them)."""
     if teacher:
         vae = model.policy.features_extractor.vae
-        vae_copy = models.TeacherVAE(vae.hidden, vae.latent)
+        vae_copy = models.TeacherVAE(vae.hidden, vae.latent, vae.corrected)
         vae_copy.load_state_dict(vae.state_dict())
         return {"teacher": vae_copy.eval(), "policy": sb3_parts.export_policy(model.policy, 2 * vae.latent)}
     fx = model.policy.features_extractor

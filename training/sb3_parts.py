@@ -26,9 +26,10 @@ N_O, N_X = oc.OBS_DIM, oc.PRIV_DIM
 class TeacherExtractor(BaseFeaturesExtractor):
     """[O_t, X_t, label] -> teacher latent l = (mu, sigma); the label is only for the auxiliary loss."""
 
-    def __init__(self, observation_space, hidden: int = 128, latent: int = models.LATENT_DIM) -> None:
+    def __init__(self, observation_space, hidden: int = 128, latent: int = models.LATENT_DIM,
+                 corrected: bool = False) -> None:
         super().__init__(observation_space, features_dim=2 * latent)
-        self.vae = models.TeacherVAE(hidden, latent)
+        self.vae = models.TeacherVAE(hidden, latent, corrected)
 
     @staticmethod
     def split(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -128,7 +129,8 @@ def policy_kwargs(cfg: dict, teacher: bool) -> dict:
           "log_std_init": float(cfg.get("log_std_init", 0.0)), "ortho_init": bool(cfg.get("ortho_init", True))}
     if teacher:
         kw["features_extractor_class"] = TeacherExtractor
-        kw["features_extractor_kwargs"] = {"hidden": int(cfg["encoder_hidden"]), "latent": int(cfg["latent"])}
+        kw["features_extractor_kwargs"] = {"hidden": int(cfg["encoder_hidden"]), "latent": int(cfg["latent"]),
+                                           "corrected": bool(cfg.get("corrected_input", False))}
     elif cfg.get("body_hidden"):
         kw["features_extractor_class"] = ObsExtractor
         kw["features_extractor_kwargs"] = {"hidden": int(cfg["body_hidden"]), "out": int(cfg["body_out"])}

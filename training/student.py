@@ -4,9 +4,12 @@ Each iteration flies episodes with the *student's* latent driving the frozen pol
 iteration lets the teacher drive, so the buffer starts with good flights), stores O_t, X_t and the
 attack label, then trains the student on the buffer with the paper's Eq. 3:
 
-    ||l - l_bar||^2 + ||pi(l) - pi(l_bar)||^2 + L_attack   (+ a small O_t reconstruction term)
+    ||l - l_bar||^2 + ||pi(l) - pi(l_bar)||^2 + L_attack   (+ a reconstruction term)
 
-where l_bar = teacher(O_t, X_t). The student runs over whole flights with truncated back-propagation
+where l_bar = teacher(O_t, X_t). The reconstruction head is trained on the *true* O_t (the
+simulator's clean state), not the spoofed one it reads: it is the student's estimate of what the
+spoofing hides, and an auxiliary target that pushes the LSTM to track the offset.
+The student runs over whole flights with truncated back-propagation
 (state carried between chunks), exactly as it is stepped at deployment.
 """
 
@@ -19,31 +22,31 @@ import torch
 from tqdm import tqdm
 
 from armor_mav import models
-from armor_mav.controllers import StudentState
+from armor_mav.inference import NumpyStudent
 from training.common import Curve, Timer, episode_attack_name, make_env, plot_curve, write_json
 
 
 def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, noise: float,
             rng: np.random.Generator, seed: int, bar: tqdm, curve: Curve, t0: int) -> tuple[list[dict], float, int]:
     """Fly ``episodes`` flights; returns the episodes, the on-policy latent error and the step count."""
-    mem = StudentState(student)
+    mem = NumpyStudent(student)  # the deployed single-step path, a copy of the current weights
     data, err, n_err, steps = [], 0.0, 0, 0
     for k in range(episodes):
         obs, info = env.reset(seed=seed + k)
         mem.reset()
         tag = episode_attack_name(env)
-        obs_l, X, Y, P = [obs], [info["privileged"]], [info["attack_label"]], [np.zeros(3)]
-        prev_a = torch.zeros(3)
+        obs_l, X, Y, P, T = [obs], [info["privileged"]], [info["attack_label"]], [np.zeros(3)], [info["true_obs"]]
+        prev_a = np.zeros(3, np.float32)
         total, done = 0.0, False
         while not done:
             with torch.no_grad():
                 l_bar = teacher(models.scale_state(models.as_tensor(obs), models.as_tensor(info["privileged"])))
-                l_stu = mem.step(models.as_tensor(obs), prev_a)["features"]
+                l_stu = torch.from_numpy(mem.step(obs, prev_a)["features"])
                 err += float(torch.sum((l_stu - l_bar) ** 2))
                 n_err += 1
                 a = policy(l_bar if teacher_drives else l_stu).numpy()
             a = np.clip(a + noise * rng.standard_normal(3), -1.0, 1.0)
-            prev_a = models.as_tensor(a)
+            prev_a = a.astype(np.float32)
             obs, r, term, trunc, info = env.step(a)
             total += r
             steps += 1
@@ -53,21 +56,24 @@ def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, 
                 X.append(info["privileged"])
                 Y.append(info["attack_label"])
                 P.append(a)
+                T.append(info["true_obs"])
         bar.update(len(obs_l))
         curve.add(t0 + steps, total, len(obs_l), tag)
         data.append({"obs": np.array(obs_l, np.float32), "priv": np.array(X, np.float32),
-                     "label": np.array(Y, np.float32), "prev_act": np.array(P, np.float32)})
+                     "label": np.array(Y, np.float32), "prev_act": np.array(P, np.float32),
+                     "true": np.array(T, np.float32)})
     return data, err / max(n_err, 1), steps
 
 
 def _batch(eps: list[dict]) -> dict[str, torch.Tensor]:
     T = max(len(e["obs"]) for e in eps)
     B = len(eps)
-    out = {k: torch.zeros(B, T, eps[0][k].shape[1]) for k in ("obs", "priv", "label", "prev_act")}
+    keys = ("obs", "priv", "label", "prev_act", "true")
+    out = {k: torch.zeros(B, T, eps[0][k].shape[1]) for k in keys}
     mask = torch.zeros(B, T)
     for i, e in enumerate(eps):
         n = len(e["obs"])
-        for k in ("obs", "priv", "label", "prev_act"):
+        for k in keys:
             out[k][i, :n] = torch.from_numpy(e[k])
         mask[i, :n] = 1.0
     out["mask"] = mask
@@ -114,7 +120,7 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                 act = (((policy(out["features"]) - a_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
                 att = (torch.nn.functional.binary_cross_entropy_with_logits(
                     out["attack"], b["label"][:, sl], reduction="none").mean(-1) * m).sum() / n
-                rec = (((out["recon"] - models.scale_obs(obs[:, sl])) ** 2).mean(-1) * m).sum() / n
+                rec = (((out["recon"] - models.scale_obs(b["true"][:, sl])) ** 2).mean(-1) * m).sum() / n
                 loss = w["latent"] * lat + w["action"] * act + w["attack"] * att + w["recon"] * rec
                 opt.zero_grad()
                 loss.backward()
