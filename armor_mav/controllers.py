@@ -110,7 +110,7 @@ class StudentState:
         self.reset()
 
     def reset(self) -> None:
-        self.state: tuple[torch.Tensor, torch.Tensor] | None = None
+        self.state: tuple[torch.Tensor, ...] | None = None
         self.prev: torch.Tensor | None = None
 
     def step(self, obs: torch.Tensor, prev_action: torch.Tensor | None = None) -> dict:

@@ -8,6 +8,7 @@ from gymnasium.utils.env_checker import check_env
 import training  # noqa: F401  (registers armor/GoalReach-v0)
 from armor_mav import observation as oc
 from simulator.attacks import ScenarioError
+from training.env import GoalReachEnv
 
 
 def test_env_checker_passes():
@@ -114,3 +115,18 @@ def test_runs_under_sb3_vectorised_envs(vec):
         dones += int(done.sum())
     assert dones >= 2  # 30-step episodes reset automatically
     venv.close()
+
+
+def test_mixed_injection_draws_both_settings_per_flight():
+    env = GoalReachEnv(attack="gps", injection="mixed", episode_s=2.0)
+    try:
+        seen = set()
+        for k in range(12):
+            env.reset(seed=k)
+            seen.add(env.sim.injection)
+            env.step(env.action_space.sample())
+        assert seen == {"estimator", "observation"}
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="injection"):
+        GoalReachEnv(injection="sideways")

@@ -17,7 +17,7 @@ import numpy as np
 from armor_mav import observation as oc
 from simulator.attacks import FAMILIES, AttackSchedule, ScenarioError, load_scenario, sample_attack
 from simulator.autopilot import Mode, PositionTarget
-from simulator.world import Simulation
+from simulator.world import INJECTIONS, Simulation
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,10 @@ class GoalReachEnv(gym.Env):
         self.max_steps = int(round(episode_s * oc.CONTROL_HZ))
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (oc.OBS_DIM,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (oc.ACTION_DIM,), np.float32)
+        if injection not in INJECTIONS + ("mixed",):
+            raise ValueError(f"injection must be one of {INJECTIONS + ('mixed',)}, got {injection!r}")
         self.sim: Simulation | None = None
+        self._sims: dict[str, Simulation] = {}
         self.goal = np.zeros(3)
         self.forced_schedule: AttackSchedule | None = None  # set by RARL's adversary
 
@@ -125,8 +128,12 @@ class GoalReachEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         rng = self.np_random
-        if self.sim is None:
-            self.sim = Simulation(self.airframe, seed=int(rng.integers(2**31)), injection=self.injection)
+        mode = self.injection
+        if mode == "mixed":  # each flight draws where attacks act (a student that must work in both)
+            mode = INJECTIONS[int(rng.integers(len(INJECTIONS)))]
+        if mode not in self._sims:
+            self._sims[mode] = Simulation(self.airframe, seed=int(rng.integers(2**31)), injection=mode)
+        self.sim = self._sims[mode]
         alt = float(rng.uniform(4.0, 8.0))
         heading = rng.uniform(0, 2 * math.pi)
         dist = rng.uniform(*self.goal_distance)
@@ -197,6 +204,7 @@ class GoalReachEnv(gym.Env):
         return self._obs(), float(r), crashed, truncated, self._info(crashed)
 
     def close(self) -> None:
-        if self.sim is not None:
-            self.sim.close()
-            self.sim = None
+        for sim in self._sims.values():
+            sim.close()
+        self._sims.clear()
+        self.sim = None

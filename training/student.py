@@ -114,7 +114,7 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                 if m.sum() == 0:
                     break
                 out, state = student(x[:, sl], state)
-                state = (state[0].detach(), state[1].detach())
+                state = tuple(t.detach() for t in state)
                 n = m.sum()
                 lat = (((out["features"] - l_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
                 act = (((policy(out["features"]) - a_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
@@ -142,7 +142,7 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
         p.requires_grad_(False)
     sc, tc = cfg["student"], cfg["train"]
     student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]),
-                                 bool(sc.get("use_action", False)))
+                                 bool(sc.get("use_action", False)), bool(sc.get("integrate", False)))
     opt = torch.optim.Adam(student.parameters(), lr=float(tc["lr"]))
     ckpt = out / "student_checkpoint.pt"
     start, history, steps, buffer, logs = 0, [], 0, [], {}
