@@ -22,7 +22,6 @@ from armor_mav import observation as oc
 F32 = np.float32
 _INV_SCALE = (1.0 / oc.OBS_SCALE).astype(F32)
 _TWO_PI = F32(2.0 * math.pi)
-_HALF = F32(0.5)
 _PI = F32(math.pi)
 
 
@@ -52,26 +51,17 @@ class NumpyStudent:
         self.w_ih = np.ascontiguousarray(lstm.weight_ih_l0.detach().numpy().T.astype(F32))
         self.w_hh = np.ascontiguousarray(lstm.weight_hh_l0.detach().numpy().T.astype(F32))
         self.b_gate = (lstm.bias_ih_l0.detach().numpy() + lstm.bias_hh_l0.detach().numpy()).astype(F32)
-        self.integrate = student.integrate
-        # heads that read the same input share one matrix, split afterwards
-        if self.integrate:  # attack and bias increment read h; mu and logvar read [h, O_t - b, b]
-            self.w_h, self.b_h, self._split_h = self._stack([student.attack, student.delta])
-            self.w_z, self.b_z, self._split_z = self._stack([student.mu, student.logvar])
-        else:
-            self.w_h, self.b_h, self._split_h = self._stack([student.mu, student.logvar, student.attack,
-                                                             student.recon])
-        self.reset()
-
-    @staticmethod
-    def _stack(heads) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        # the four heads read the same h: one matrix, split afterwards
+        heads = [student.mu, student.logvar, student.attack, student.recon]
         ws, bs = zip(*(_w(h) for h in heads))
+        self.w_heads, self.b_heads = np.concatenate(ws, axis=1), np.concatenate(bs)
         sizes = np.cumsum([h.out_features for h in heads])[:-1]
-        return np.concatenate(ws, axis=1), np.concatenate(bs), [int(s) for s in sizes]
+        self._split = [int(s) for s in sizes]
+        self.reset()
 
     def reset(self) -> None:
         self.h = np.zeros(self.hidden, F32)
         self.c = np.zeros(self.hidden, F32)
-        self.b = np.zeros(oc.OBS_DIM, F32)  # the running bias estimate (integrating students)
         self.prev: np.ndarray | None = None
 
     def step(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -80,8 +70,7 @@ class NumpyStudent:
         prev = obs if self.prev is None else self.prev
         d = obs - prev
         d[8] = np.remainder(d[8] + _PI, _TWO_PI) - _PI  # yaw difference wrapped as in step_input
-        o_scaled = obs * _INV_SCALE
-        parts = [o_scaled, self.delta_gain * (d * _INV_SCALE)]
+        parts = [obs * _INV_SCALE, self.delta_gain * (d * _INV_SCALE)]
         if self.use_action:
             parts.append(np.zeros(oc.ACTION_DIM, F32) if prev_action is None else np.asarray(prev_action, F32))
         x = _elu(np.concatenate(parts) @ self.w_in + self.b_in)
@@ -92,14 +81,7 @@ class NumpyStudent:
         self.c = f * self.c + i * cell
         self.h = out_gate * np.tanh(self.c)
         self.prev = obs
-        if self.integrate:
-            attack, delta = np.split(self.h @ self.w_h + self.b_h, self._split_h)
-            self.b = self.b + delta
-            recon = o_scaled - self.b
-            z = np.concatenate([self.h, recon, self.b])
-            mu, logvar = np.split(z @ self.w_z + self.b_z, self._split_z)
-        else:
-            mu, logvar, attack, recon = np.split(self.h @ self.w_h + self.b_h, self._split_h)
+        mu, logvar, attack, recon = np.split(self.h @ self.w_heads + self.b_heads, self._split)
         logvar = np.clip(logvar, F32(-8.0), F32(4.0))
         sigma = np.exp(F32(0.5) * logvar)
         return {"mu": mu, "logvar": logvar, "sigma": sigma, "features": np.concatenate([mu, sigma]),

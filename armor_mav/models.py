@@ -111,34 +111,19 @@ class StudentLSTM(nn.Module):
 
     Input per step: [O_t, delta_gain * (O_t - O_{t-1})] (OBS_SCALE-scaled), and with ``use_action`` the
     controller's own previous action a_{t-1} (what it commanded explains part of the motion it sees).
-
-    With ``integrate`` the student also keeps a running estimate b_t of the bias in O_t: a head reads
-    the LSTM's output as the bias *increment* of this step (the part of O_t's change that neither the
-    vehicle's attitude nor its own commands explain), and b_t is their running sum, carried with the
-    LSTM state. The latent heads read [h_t, O_t - b_t, b_t] and the reconstruction is O_t - b_t, the
-    student's estimate of the true O_t. A plain LSTM must carry a spoofed offset in its cell for up to
-    a minute and loses it (measured: ARMOR followed the spoof again 15-25 s into a GPS drift); the sum
-    carries it exactly, and the LSTM only has to spot the local inconsistency.
     """
 
     def __init__(self, hidden: int = 128, latent: int = LATENT_DIM, delta_gain: float = 10.0,
-                 use_action: bool = False, integrate: bool = False) -> None:
+                 use_action: bool = False) -> None:
         super().__init__()
         self.hidden, self.latent, self.delta_gain, self.use_action = hidden, latent, delta_gain, use_action
-        self.integrate = integrate
         self.in_dim = 2 * oc.OBS_DIM + (oc.ACTION_DIM if use_action else 0)
         self.inp = nn.Sequential(nn.Linear(self.in_dim, hidden), nn.ELU())
         self.lstm = nn.LSTM(hidden, hidden, batch_first=True)
-        head_in = hidden + (2 * oc.OBS_DIM if integrate else 0)
-        self.mu = nn.Linear(head_in, latent)
-        self.logvar = nn.Linear(head_in, latent)
+        self.mu = nn.Linear(hidden, latent)
+        self.logvar = nn.Linear(hidden, latent)
         self.attack = nn.Linear(hidden, N_CLASSES)
-        if integrate:
-            self.delta = nn.Linear(hidden, oc.OBS_DIM)
-            nn.init.zeros_(self.delta.weight)  # start as "no bias": b_t = 0
-            nn.init.zeros_(self.delta.bias)
-        else:
-            self.recon = nn.Linear(hidden, oc.OBS_DIM)
+        self.recon = nn.Linear(hidden, oc.OBS_DIM)
 
     def step_input(self, obs: torch.Tensor, prev_obs: torch.Tensor,
                    prev_action: torch.Tensor | None = None) -> torch.Tensor:
@@ -150,29 +135,17 @@ class StudentLSTM(nn.Module):
             parts.append(torch.zeros(*obs.shape[:-1], oc.ACTION_DIM) if prev_action is None else prev_action)
         return torch.cat(parts, dim=-1)
 
-    def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, ...] | None = None):
-        """x: [B, T, in_dim] step inputs; state (h, c) or, with ``integrate``, (h, c, b).
-        Returns dict of heads [B, T, .] and the new state."""
-        h, (hn, cn) = self.lstm(self.inp(x), None if state is None else state[:2])
-        if self.integrate:
-            b0 = torch.zeros(x.shape[0], oc.OBS_DIM) if state is None or len(state) < 3 else state[2]
-            bias = b0[:, None] + torch.cumsum(self.delta(h), dim=1)  # scaled O_t units
-            recon = x[..., :oc.OBS_DIM] - bias
-            z = torch.cat([h, recon, bias], dim=-1)
-            new_state: tuple[torch.Tensor, ...] = (hn, cn, bias[:, -1])
-        else:
-            z, recon, new_state = h, self.recon(h), (hn, cn)
-        mu, logvar = self.mu(z), self.logvar(z).clamp(-8.0, 4.0)
+    def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """x: [B, T, 24] step inputs. Returns dict of heads [B, T, .] and the new LSTM state."""
+        h, state = self.lstm(self.inp(x), state)
+        mu, logvar = self.mu(h), self.logvar(h).clamp(-8.0, 4.0)
         out = {"mu": mu, "logvar": logvar, "features": TeacherVAE.features(mu, logvar),
-               "attack": self.attack(h), "recon": recon}
-        return out, new_state
+               "attack": self.attack(h), "recon": self.recon(h)}
+        return out, state
 
     def arch(self) -> dict:
-        a = {"hidden": self.hidden, "latent": self.latent, "delta_gain": self.delta_gain,
-             "use_action": self.use_action}
-        if self.integrate:
-            a["integrate"] = True
-        return a
+        return {"hidden": self.hidden, "latent": self.latent, "delta_gain": self.delta_gain,
+                "use_action": self.use_action}
 
 
 class ObsBody(nn.Module):

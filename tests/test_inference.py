@@ -1,7 +1,6 @@
 """The numpy single-step path (armor_mav.inference) against the torch modules it copies."""
 
 import numpy as np
-import pytest
 import torch
 
 from armor_mav import models
@@ -9,12 +8,9 @@ from armor_mav.controllers import StudentState, load_controller
 from armor_mav.inference import NumpyPolicy, NumpyStudent
 
 
-@pytest.mark.parametrize("integrate", [False, True])
-def test_numpy_student_and_policy_match_torch_over_a_flight(integrate):
+def test_numpy_student_and_policy_match_torch_over_a_flight():
     torch.manual_seed(3)
-    student = models.StudentLSTM(hidden=32, use_action=True, integrate=integrate).eval()
-    if integrate:  # the bias head starts at zero; give it weights so the running sum is exercised
-        torch.nn.init.normal_(student.delta.weight, std=0.05)
+    student = models.StudentLSTM(hidden=32, use_action=True).eval()
     policy = models.Policy(2 * student.latent, 16).eval()
     ref, fast, pol = StudentState(student), NumpyStudent(student), NumpyPolicy(policy)
     rng = np.random.default_rng(0)
@@ -29,10 +25,8 @@ def test_numpy_student_and_policy_match_torch_over_a_flight(integrate):
             np.testing.assert_allclose(f[k], r[k].numpy(), atol=1e-5, rtol=1e-4, err_msg=f"{k} at step {t}")
         np.testing.assert_allclose(pol(f["features"]), a_ref, atol=1e-5, rtol=1e-4)
         a_prev = np.clip(a_ref, -1, 1).astype(np.float32)
-    if integrate:
-        assert np.abs(fast.b).max() > 0.05  # the bias estimate moved, and stayed in step with torch
     fast.reset()
-    assert not fast.h.any() and not fast.b.any() and fast.prev is None
+    assert not fast.h.any() and fast.prev is None
 
 
 def test_shipped_armor_numpy_path_matches_torch():

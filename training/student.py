@@ -142,7 +142,7 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
         p.requires_grad_(False)
     sc, tc = cfg["student"], cfg["train"]
     student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]),
-                                 bool(sc.get("use_action", False)), bool(sc.get("integrate", False)))
+                                 bool(sc.get("use_action", False)))
     opt = torch.optim.Adam(student.parameters(), lr=float(tc["lr"]))
     ckpt = out / "student_checkpoint.pt"
     start, history, steps, buffer, logs = 0, [], 0, [], {}
