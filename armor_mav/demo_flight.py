@@ -3,7 +3,9 @@
 For each controller: start ``armor-mav sitl`` (lockstep, the GPS scenario, ground truth on the
 companion link) on free loopback ports, fly it with ``armor-mav connect`` (take off, fly to the
 goal, stop after a fixed time in control), then read the flight log back. Both runs use the
-same seed and scenario, so the only difference is the controller. Everything a user would run
+same seed and scenario, so the only difference is the controller. By default the SITL spoofs what
+the companion reads (``--injection observation``, the setting ARMOR is trained in, the paper's);
+``estimator`` spoofs the autopilot's own estimator as well, as a real GPS spoofer would. Everything a user would run
 by hand, as subprocesses over real UDP; the logs and a replay PNG stay in ``out_dir``.
 """
 
@@ -42,14 +44,14 @@ def _cli(*args: str) -> list[str]:
 
 def fly_one(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), takeoff: float = 5.0, fly_for: float = 35.0,
             scenario: Path = SCENARIO, seed: int = 1, weights_dir: str | None = None, quiet: bool = True,
-            timeout: float = 300.0) -> DemoResult:
+            timeout: float = 300.0, injection: str = "observation") -> DemoResult:
     """One SITL + connect flight; returns what the flight log says."""
     bind, remote = free_udp_ports(2)
     log_dir = out_dir / controller
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     sitl = subprocess.Popen(_cli("sitl", "--lockstep", "--scenario", str(scenario), "--seed", str(seed),
-                                 "--truth-on-companion", "--api-link", f"{bind}:{remote}", "--gcs-link", "off",
-                                 "--quiet"), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                                 "--injection", injection, "--truth-on-companion", "--api-link", f"{bind}:{remote}",
+                                 "--gcs-link", "off", "--quiet"), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
         args = ["connect", f"udpin:127.0.0.1:{remote}", "--controller", controller, "--takeoff", str(takeoff),
@@ -85,15 +87,16 @@ def fly_one(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), takeoff: flo
 
 
 def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), weights_dir: str | None = None,
-             fly_for: float = 35.0, printer=print) -> list[DemoResult]:
+             fly_for: float = 35.0, printer=print, injection: str = "observation") -> list[DemoResult]:
     """Fly each controller through the GPS scenario, print the comparison, write a PNG per flight."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for name in controllers:
         t0 = time.monotonic()
-        printer(f"flying {name} through {SCENARIO.name} (SITL lockstep, {fly_for:g} s in control) ...")
-        r = fly_one(name, out, fly_for=fly_for, weights_dir=weights_dir)
+        printer(f"flying {name} through {SCENARIO.name} (SITL lockstep, {injection} injection, "
+                f"{fly_for:g} s in control) ...")
+        r = fly_one(name, out, fly_for=fly_for, weights_dir=weights_dir, injection=injection)
         png = replay.plot(replay.load(r.log), out / f"{name}.png")
         printer(f"  done in {time.monotonic() - t0:.0f} s: log {r.log}, plot {png}")
         results.append(r)
@@ -119,8 +122,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights-dir", help="learned controllers' weights (default: the package's)")
     ap.add_argument("--fly-for", type=float, default=35.0, help="seconds in control per flight")
     ap.add_argument("--controllers", default="armor,pid", help="comma-separated, first one is the main")
+    ap.add_argument("--injection", choices=("observation", "estimator"), default="observation",
+                    help="where the SITL applies the spoof (see armor-mav sitl --help)")
     a = ap.parse_args(argv)
-    run_demo(a.out, tuple(c for c in a.controllers.split(",") if c), a.weights_dir, a.fly_for)
+    run_demo(a.out, tuple(c for c in a.controllers.split(",") if c), a.weights_dir, a.fly_for,
+             injection=a.injection)
     return 0
 
 

@@ -268,12 +268,16 @@ def test_bad_url_from_the_shell():
 
 
 @pytest.mark.skipif(not (REPO / "armor_mav" / "weights" / "armor.pt").is_file(), reason="no shipped ARMOR weights")
-@pytest.mark.xfail(strict=True, reason="known gap: the shipped ARMOR neither flags this GPS spoof (p(gps) peaks "
-                   "near 0.26 < 0.6) nor cancels it (ends ~9 m off); strict, so a model that does turns CI red "
-                   "until this mark is removed")
-def test_armor_under_gps_spoof_alerts_and_arrives(tmp_path):
+@pytest.mark.parametrize("injection", [
+    "observation",
+    pytest.param("estimator", marks=pytest.mark.xfail(
+        strict=True, reason="known gap: ARMOR is trained with the spoof on what the companion reads "
+        "(observation injection); when the autopilot's own estimator is spoofed the student does not flag it "
+        "(p(gps) peaks near 0.3) nor cancel it. Strict, so a model that does turns CI red until the mark goes")),
+])
+def test_armor_under_gps_spoof_alerts_and_arrives(tmp_path, injection):
     """MAV_CMD_INJECT_FAILURE (GPS, wrong) mid-flight: ARMOR raises the alert over MAVLink and still arrives."""
-    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3")
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3", "--injection", injection)
     gcs = sitl.connect("gcs", source_system=255, source_component=190)
     texts: list[str] = []
     try:

@@ -23,8 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--scenario", help="--scripted: attack scenario TOML (times relative to arming)")
     d.add_argument("--airframe", default="x500", help="--scripted: airframe")
     d.add_argument("--seed", type=int, default=0, help="--scripted: seed")
-    d.add_argument("--injection", choices=("estimator", "observation"), default="estimator",
-                   help="--scripted: where attacks act")
+    d.add_argument("--injection", choices=("estimator", "observation"), default=None,
+                   help="where attacks act: the SITL flight defaults to observation (what the companion reads is "
+                        "spoofed, ARMOR's training setting), --scripted to estimator")
     d.set_defaults(func=run)
 
 
@@ -37,14 +38,14 @@ def run(args: argparse.Namespace) -> int:
     if not names:
         raise ValueError("--controllers needs at least one name")
     print(f"armor-mav {__version__} demo: GPS spoofing in the SITL, controllers {', '.join(names)}")
-    run_demo(args.out, controllers=names, fly_for=args.fly_for)
+    run_demo(args.out, controllers=names, fly_for=args.fly_for, injection=args.injection or "observation")
     return 0
 
 
 def _scripted(args: argparse.Namespace) -> int:
     from armor_mav.scripted_flight import fly
 
-    r = fly(scenario=args.scenario, airframe=args.airframe, seed=args.seed, injection=args.injection)
+    r = fly(scenario=args.scenario, airframe=args.airframe, seed=args.seed, injection=args.injection or "estimator")
     print(f"armor-mav {__version__} scripted flight ({args.airframe}, seed {args.seed}"
           f"{', scenario ' + args.scenario if args.scenario else ''})")
     for line in r["events"]:
