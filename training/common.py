@@ -148,14 +148,16 @@ def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def read_curve(csv_path: Path, attacked: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+def read_curve(csv_path: Path, attacked: bool | None = None, per_step: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(timesteps, episode reward) from a curve CSV; ``per_step`` divides each reward by the episode's length
+    (runs with different episode lengths, such as stage I's 45 s and stage II's 80 s, then compare)."""
     t, r = [], []
     with Path(csv_path).open() as f:
         for row in list(csv.reader(f))[1:]:
             if attacked is not None and (row[3] != "none") != attacked:
                 continue
             t.append(int(row[0]))
-            r.append(float(row[1]))
+            r.append(float(row[1]) / max(int(row[2]), 1) if per_step else float(row[1]))
     return np.array(t), np.array(r)
 
 

@@ -101,11 +101,11 @@ def curves(runs: Path = RUNS_DIR, docs: Path = DOCS) -> list[Path]:
             csv = runs / run / "curve.csv"
             if not csv.is_file():
                 continue
-            t, r = read_curve(csv, attacked=attacked)
+            t, r = read_curve(csv, attacked=attacked, per_step=True)
             if len(t):
                 ax.plot(t + offset, running_mean(r, 20), label=label, lw=2)
         ax.set_xlabel("timesteps (student: after the teacher's)")
-        ax.set_ylabel("episode reward (running mean of 20)")
+        ax.set_ylabel("reward per control step\n(episode reward / length, running mean of 20)")
         ax.set_title("nominal episodes (no attack)" if key == "nominal" else "episodes under attack")
         ax.grid(alpha=0.3)
         ax.legend()
