@@ -12,7 +12,10 @@ services:
   sitl:
     build: .
     image: armor-mav:latest
-    command: ["sitl", "--scenario", "simulator/scenarios/gps_drift.toml", "--truth-on-companion", "--seed", "1"]
+    # --injection observation: the spoof hits what the companion reads, as in `armor-mav demo`
+    # (ARMOR's training setting); drop it to spoof the autopilot's own estimator as well.
+    command: ["sitl", "--scenario", "simulator/scenarios/gps_drift.toml", "--injection", "observation",
+              "--truth-on-companion", "--seed", "1"]
     stop_signal: SIGTERM
 
   armor:
