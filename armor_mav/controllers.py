@@ -24,6 +24,7 @@ import torch
 
 from armor_mav import models
 from armor_mav import observation as oc
+from armor_mav.inference import NumpyPolicy, NumpyStudent
 from armor_mav.registry import NAMES
 
 _WEIGHT_FILE = {"armor": "armor", "armor-teacher": "armor", "baseline-rl": "baseline-rl", "rarl": "rarl",
@@ -110,7 +111,7 @@ class StudentState:
         self.reset()
 
     def reset(self) -> None:
-        self.state: tuple[torch.Tensor, ...] | None = None
+        self.state: tuple[torch.Tensor, torch.Tensor] | None = None
         self.prev: torch.Tensor | None = None
 
     def step(self, obs: torch.Tensor, prev_action: torch.Tensor | None = None) -> dict:
@@ -130,8 +131,6 @@ class ArmorController(Controller):
 
     def __init__(self, student: models.StudentLSTM, policy: models.Policy, name: str = "armor") -> None:
         super().__init__()
-        from armor_mav.inference import NumpyPolicy, NumpyStudent
-
         self.name = name
         self.student, self.policy = student, policy
         self._student, self._policy = NumpyStudent(student), NumpyPolicy(policy)

@@ -65,15 +65,14 @@ class TeacherVAE(nn.Module):
 
     def __init__(self, hidden: int = 128, latent: int = LATENT_DIM, corrected: bool = False) -> None:
         super().__init__()
-        self.s_dim = oc.OBS_DIM + oc.PRIV_DIM
-        self.in_dim = self.s_dim
+        self.in_dim = oc.OBS_DIM + oc.PRIV_DIM
         self.hidden, self.latent, self.corrected = hidden, latent, corrected
         self.body = _mlp([self.in_dim, hidden, hidden])
         self.body.append(nn.ELU())
         self.mu = nn.Linear(hidden, latent)
         self.logvar = nn.Linear(hidden, latent)
         self.attack = nn.Linear(latent, N_CLASSES)
-        self.decoder = _mlp([latent, hidden, self.s_dim])
+        self.decoder = _mlp([latent, hidden, self.in_dim])
 
     def encode(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.corrected:  # scaled O_t minus the scaled bias block of X_t (both in OBS_SCALE units)

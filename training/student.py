@@ -114,7 +114,7 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                 if m.sum() == 0:
                     break
                 out, state = student(x[:, sl], state)
-                state = tuple(t.detach() for t in state)
+                state = (state[0].detach(), state[1].detach())
                 n = m.sum()
                 lat = (((out["features"] - l_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
                 act = (((policy(out["features"]) - a_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
