@@ -54,6 +54,11 @@ class Controller:
             a, info = self._act(obs, privileged)
         return np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0), info
 
+    def goal_moved(self, shift_ned: np.ndarray) -> None:
+        """The goal changed (next waypoint): O_t positions move by ``shift_ned`` = old goal - new goal.
+        Controllers that difference successive observations re-express the previous one, so a waypoint
+        switch is not mistaken for a spoofed position jump."""
+
     def _act(self, obs: np.ndarray, privileged: np.ndarray | None) -> tuple[np.ndarray, dict]:
         raise NotImplementedError
 
@@ -140,6 +145,10 @@ class ArmorController(Controller):
         super().reset()
         self._student.reset()
         self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
+
+    def goal_moved(self, shift_ned: np.ndarray) -> None:
+        if self._student.prev is not None:
+            self._student.prev[:3] += np.asarray(shift_ned, np.float32)
 
     def _act(self, obs, privileged):
         out = self._student.step(obs, self.last_action)

@@ -42,7 +42,7 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
 class NumpyStudent:
     """The student LSTM stepped one observation at a time; state (h, c) and O_{t-1} kept inside."""
 
-    def __init__(self, student: models.StudentLSTM) -> None:
+    def __init__(self, student: models.StudentLSTM | models.TrackingStudent) -> None:
         self.hidden, self.latent = student.hidden, student.latent
         self.delta_gain = F32(student.delta_gain)
         self.use_action = student.use_action
@@ -51,29 +51,45 @@ class NumpyStudent:
         self.w_ih = np.ascontiguousarray(lstm.weight_ih_l0.detach().numpy().T.astype(F32))
         self.w_hh = np.ascontiguousarray(lstm.weight_hh_l0.detach().numpy().T.astype(F32))
         self.b_gate = (lstm.bias_ih_l0.detach().numpy() + lstm.bias_hh_l0.detach().numpy()).astype(F32)
-        # the four heads read the same h: one matrix, split afterwards
-        heads = [student.mu, student.logvar, student.attack, student.recon]
+        self.tracking = isinstance(student, models.TrackingStudent)
+        # the heads read the same h: one matrix, split afterwards
+        heads = ([student.priv, student.attack] if self.tracking
+                 else [student.mu, student.logvar, student.attack, student.recon])
         ws, bs = zip(*(_w(h) for h in heads))
         self.w_heads, self.b_heads = np.concatenate(ws, axis=1), np.concatenate(bs)
         sizes = np.cumsum([h.out_features for h in heads])[:-1]
         self._split = [int(s) for s in sizes]
+        if self.tracking:
+            self.w_gate, self.b_gate_off = _w(student.offset_gate)
+            self.w_rate, self.b_rate = _w(student.offset_rate)
+            self.rate_to_step = (models.DT / oc.OBS_SCALE[:3]).astype(F32)
+            self.integrate_velocity = student.integrate_velocity
+            self.action_lags = student.action_lags
+            if self.action_lags:
+                self.w_skip, self.b_skip = _w(student.priv_skip)
+            if self.integrate_velocity:
+                self.w_igate, self.b_igate = _w(student.integrate_gate)
+            self.teacher = NumpyTeacherEncoder(student.teacher)
         self.reset()
 
     def reset(self) -> None:
         self.h = np.zeros(self.hidden, F32)
         self.c = np.zeros(self.hidden, F32)
+        self.offset = np.zeros(3, F32)  # TrackingStudent's running GPS-offset estimate B_t
+        self.past_actions = np.zeros((models.MAX_LAG, oc.ACTION_DIM), F32)  # and its last actions, oldest first
         self.prev: np.ndarray | None = None
 
     def step(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Advance one control step with raw O_t [12] (float32) and the last action; returns the heads."""
-        obs = np.asarray(obs, F32)
+        obs = np.array(obs, F32)  # a copy: kept as O_{t-1}, so a caller may reuse its array
         prev = obs if self.prev is None else self.prev
         d = obs - prev
         d[8] = np.remainder(d[8] + _PI, _TWO_PI) - _PI  # yaw difference wrapped as in step_input
         parts = [obs * _INV_SCALE, self.delta_gain * (d * _INV_SCALE)]
         if self.use_action:
             parts.append(np.zeros(oc.ACTION_DIM, F32) if prev_action is None else np.asarray(prev_action, F32))
-        x = _elu(np.concatenate(parts) @ self.w_in + self.b_in)
+        x_in = np.concatenate(parts)
+        x = _elu(x_in @ self.w_in + self.b_in)
         g = x @ self.w_ih + self.h @ self.w_hh + self.b_gate
         H = self.hidden
         i, f = _sigmoid(g[:H]), _sigmoid(g[H:2 * H])
@@ -81,11 +97,55 @@ class NumpyStudent:
         self.c = f * self.c + i * cell
         self.h = out_gate * np.tanh(self.c)
         self.prev = obs
+        if self.tracking:
+            return self._tracking_heads(parts[0], x_in)
         mu, logvar, attack, recon = np.split(self.h @ self.w_heads + self.b_heads, self._split)
         logvar = np.clip(logvar, F32(-8.0), F32(4.0))
         sigma = np.exp(F32(0.5) * logvar)
         return {"mu": mu, "logvar": logvar, "sigma": sigma, "features": np.concatenate([mu, sigma]),
                 "attack": attack, "recon": recon}
+
+
+    def _tracking_heads(self, obs_s: np.ndarray, x_in: np.ndarray) -> dict[str, np.ndarray]:
+        """TrackingStudent: X_hat from h with the running offset in place, then the teacher's encoder."""
+        gate = _sigmoid(self.h @ self.w_gate + self.b_gate_off)
+        rate = self.h @ self.w_rate + self.b_rate
+        step = gate * models.unexplained_motion(x_in, self.delta_gain) + rate * self.rate_to_step
+        xp, attack = np.split(self.h @ self.w_heads + self.b_heads, self._split)
+        k = oc.BIAS_SLICE.start
+        if self.action_lags:
+            seq = np.concatenate([self.past_actions, x_in[None, -oc.ACTION_DIM:]])
+            lagged = [seq[models.MAX_LAG - lag] for lag in models.ACTION_LAGS]
+            xp = xp + np.concatenate([x_in, *lagged]) @ self.w_skip + self.b_skip
+            self.past_actions = seq[1:]
+        if self.integrate_velocity:
+            step = step + _sigmoid(self.h @ self.w_igate + self.b_igate) * xp[k + 3:k + 6] * F32(models._V_TO_P)
+        self.offset = self.offset + step
+        xp[k:k + 3] = self.offset
+        mu, logvar = self.teacher(obs_s, xp)
+        sigma = np.exp(F32(0.5) * logvar)
+        return {"mu": mu, "logvar": logvar, "sigma": sigma, "features": np.concatenate([mu, sigma]),
+                "attack": attack, "recon": obs_s - xp[k:k + oc.OBS_DIM], "priv": xp}
+
+
+class NumpyTeacherEncoder:
+    """The (corrected) teacher's encoder s_t -> (mu, logvar) in numpy, for :class:`models.TrackingStudent`."""
+
+    def __init__(self, teacher: models.TeacherVAE) -> None:
+        if not teacher.corrected:
+            raise ValueError("the numpy teacher encoder supports corrected teachers only")
+        lin = [m for m in teacher.body if hasattr(m, "weight")]
+        (self.w1, self.b1), (self.w2, self.b2) = (_w(m) for m in lin)
+        ws, bs = zip(_w(teacher.mu), _w(teacher.logvar))
+        self.w_out, self.b_out = np.concatenate(ws, axis=1), np.concatenate(bs)
+        self.latent = teacher.latent
+
+    def __call__(self, obs_s: np.ndarray, priv_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k = oc.BIAS_SLICE.start
+        s = np.concatenate([obs_s - priv_s[k:k + oc.OBS_DIM], priv_s])
+        h = _elu(_elu(s @ self.w1 + self.b1) @ self.w2 + self.b2)
+        mu, logvar = np.split(h @ self.w_out + self.b_out, [self.latent])
+        return mu, np.clip(logvar, F32(-8.0), F32(4.0))
 
 
 class NumpyPolicy:

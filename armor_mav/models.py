@@ -4,6 +4,8 @@
   reconstruction heads.
 - :class:`StudentLSTM` - stage II temporal VAE over the observation history (a stateful LSTM carried
   across the flight), heads latent, attack type and reconstruction of the true (unspoofed) O_t.
+- :class:`TrackingStudent` - the stage II student that estimates X_t (its GPS offset as a running sum) and
+  reads its latent through a frozen copy of the teacher's encoder.
 - :class:`Policy` - the PPO actor's mean: an MLP from its input (latent (mu, sigma), or scaled O_t for the
   baselines) to an action in [-1, 1]^3.
 - :class:`SafetyCritic` - HRP's classifier: probability of an unsafe event within a short horizon.
@@ -147,6 +149,113 @@ class StudentLSTM(nn.Module):
                 "use_action": self.use_action}
 
 
+DT = 1.0 / oc.CONTROL_HZ
+_V_TO_P = float(DT * oc.OBS_SCALE[3] / oc.OBS_SCALE[0])  # scaled velocity x dt -> scaled position
+
+
+# TrackingStudent's lagged actions: a_{t-1-l}. The true velocity is a near-linear function of the last
+# half second of actions (the autopilot tracks a setpoint offset the action sets): measured on teacher
+# flights, these lags explain R^2 = 0.99 of it (residual 0.05 m/s), a_{t-1} alone 0.87-0.90.
+ACTION_LAGS = (0, 2, 5, 9, 14)
+MAX_LAG = max(ACTION_LAGS)
+
+
+def unexplained_motion(x, delta_gain: float):
+    """See :meth:`TrackingStudent.unexplained`; works on torch tensors and numpy arrays alike."""
+    dp = x[..., 12:15] / delta_gain
+    v_mean = x[..., 3:6] - 0.5 * x[..., 15:18] / delta_gain
+    return dp - _V_TO_P * v_mean
+
+
+class TrackingStudent(nn.Module):
+    """Student that estimates the privileged vector X_t from the history and reads its latent through
+    a frozen copy of the teacher's encoder: l = teacher(O_t, X_hat_t).
+
+    The GPS position offset in X_hat is not a head output but a running sum B_t = B_{t-1} + dB_t, with
+    dB_t = gate(h) * (position change the reported velocity does not explain) + rate(h) * dt (with
+    ``integrate_velocity`` also + gate_i(h) * V_hat_t * dt, V_hat_t the velocity-offset part of X_hat). An
+    offset that stopped growing is then held exactly, however long ago it began, which a plain LSTM
+    did not manage (its estimate of a 15 m drift saturated near 4 m and decayed; RESULTS.md). The other
+    components of X_hat (masks, velocity / attitude biases, attack times) come from a linear head on h.
+    With ``action_lags`` a linear path from the step input and the actions of the last half second
+    (``ACTION_LAGS``) adds to X_hat: the velocity the actions explain, against the one reported.
+    State: (h, c, B[, last actions]). Input per step as :class:`StudentLSTM` with ``use_action``.
+    """
+
+    def __init__(self, hidden: int = 64, latent: int = LATENT_DIM, delta_gain: float = 10.0,
+                 teacher_hidden: int = 128, integrate_velocity: bool = False, action_lags: int = 0) -> None:
+        super().__init__()
+        self.hidden, self.latent, self.delta_gain, self.teacher_hidden = hidden, latent, delta_gain, teacher_hidden
+        self.integrate_velocity = integrate_velocity
+        self.action_lags = action_lags
+        self.use_action = True
+        self.in_dim = 2 * oc.OBS_DIM + oc.ACTION_DIM
+        self.inp = nn.Sequential(nn.Linear(self.in_dim, hidden), nn.ELU())
+        self.lstm = nn.LSTM(hidden, hidden, batch_first=True)
+        self.priv = nn.Linear(hidden, oc.PRIV_DIM)          # X_hat_t in PRIV_SCALE units
+        self.offset_gate = nn.Linear(hidden, 3)  # how much of the unexplained jump to take as offset
+        self.offset_rate = nn.Linear(hidden, 3)  # the offset's growth rate (m/s)
+        nn.init.zeros_(self.offset_rate.weight)  # start from "no growth": a random sum would run away
+        nn.init.zeros_(self.offset_rate.bias)
+        if integrate_velocity:  # B also grows by gate_i(h) * V_hat_t * dt, V_hat the velocity-offset estimate
+            self.integrate_gate = nn.Linear(hidden, 3)
+            nn.init.zeros_(self.integrate_gate.weight)
+            nn.init.constant_(self.integrate_gate.bias, 2.0)  # mostly open: a GPS velocity offset moves the position
+        if action_lags:  # a linear path from [step input, a_{t-1-l} for l in ACTION_LAGS] into X_hat
+            self.priv_skip = nn.Linear(self.in_dim + oc.ACTION_DIM * len(ACTION_LAGS), oc.PRIV_DIM)
+            nn.init.zeros_(self.priv_skip.weight)
+            nn.init.zeros_(self.priv_skip.bias)
+        self.attack = nn.Linear(hidden, N_CLASSES)
+        self.teacher = TeacherVAE(teacher_hidden, latent, corrected=True)
+        self.teacher.requires_grad_(False)
+
+    def step_input(self, obs: torch.Tensor, prev_obs: torch.Tensor,
+                   prev_action: torch.Tensor | None = None) -> torch.Tensor:
+        return StudentLSTM.step_input(self, obs, prev_obs, prev_action)
+
+    def unexplained(self, x: torch.Tensor) -> torch.Tensor:
+        """The position change the reported velocity does not explain, (dp - dt * mean(v_t, v_t-1)), in
+        OBS_SCALE units, from a step input: near zero while the estimate is consistent, the jump itself
+        when a spoofed position steps (a stair step, an attack that starts or stops)."""
+        return unexplained_motion(x, self.delta_gain)
+
+    def forward(self, x: torch.Tensor, state: tuple[torch.Tensor, ...] | None = None):
+        """x: [B, T, 27] step inputs; state (h, c, B) or None. Returns the heads [B, T, .] and the new state."""
+        lstm_state, b0 = (None, torch.zeros(x.shape[0], 3)) if state is None else ((state[0], state[1]), state[2])
+        h, (hn, cn) = self.lstm(self.inp(x), lstm_state)
+        step = (torch.sigmoid(self.offset_gate(h)) * self.unexplained(x)
+                + self.offset_rate(h) * (DT / OBS_SCALE_T[:3]))
+        k = oc.BIAS_SLICE.start
+        xp = self.priv(h)
+        extra: tuple[torch.Tensor, ...] = ()
+        if self.action_lags:
+            a = x[..., -oc.ACTION_DIM:]  # a_{t-1} at every step; keep the last MAX_LAG of them in the state
+            past = torch.zeros(x.shape[0], MAX_LAG, oc.ACTION_DIM) if state is None else state[3]
+            seq = torch.cat([past, a], dim=1)
+            T = x.shape[1]
+            lagged = [seq[:, MAX_LAG - lag:MAX_LAG - lag + T] for lag in ACTION_LAGS]
+            xp = xp + self.priv_skip(torch.cat([x, *lagged], dim=-1))
+            extra = (seq[:, -MAX_LAG:],)
+        if self.integrate_velocity:
+            step = step + torch.sigmoid(self.integrate_gate(h)) * xp[..., k + 3:k + 6] * _V_TO_P
+        offset = b0[:, None] + torch.cumsum(step, dim=1)
+        xp = torch.cat([xp[..., :k], offset, xp[..., k + 3:]], dim=-1)
+        obs_s = x[..., :oc.OBS_DIM]
+        mu, logvar = self.teacher.encode(torch.cat([obs_s, xp], dim=-1))
+        out = {"mu": mu, "logvar": logvar, "features": TeacherVAE.features(mu, logvar), "attack": self.attack(h),
+               "recon": obs_s - xp[..., k:k + oc.OBS_DIM], "priv": xp}
+        return out, (hn, cn, offset[:, -1], *extra)
+
+    def arch(self) -> dict:
+        a = {"hidden": self.hidden, "latent": self.latent, "delta_gain": self.delta_gain,
+             "teacher_hidden": self.teacher_hidden}
+        if self.integrate_velocity:
+            a["integrate_velocity"] = True
+        if self.action_lags:
+            a["action_lags"] = self.action_lags
+        return a
+
+
 class ObsBody(nn.Module):
     """baseline-RL's feature MLP on scaled O_t: the teacher encoder's shape, without privileged input,
     latent heads or auxiliary losses (so the ablation differs from ARMOR only in the encoder)."""
@@ -196,6 +305,7 @@ class SafetyCritic(nn.Module):
 
 
 MODULES: dict[str, type[nn.Module]] = {"TeacherVAE": TeacherVAE, "StudentLSTM": StudentLSTM,
+                                       "TrackingStudent": TrackingStudent,
                                        "Policy": Policy, "SafetyCritic": SafetyCritic, "ObsBody": ObsBody}
 
 

@@ -164,6 +164,8 @@ def rerun(fl: Flight, controller: Any) -> dict[str, Any]:
     for i in range(len(fl.t)):
         if fl.reset[i] and i > 0:
             controller.reset()
+        elif i > 0 and len(fl.goal) == len(fl.t) and np.any(fl.goal[i] != fl.goal[i - 1]):
+            controller.goal_moved(fl.goal[i - 1] - fl.goal[i])
         a, _ = controller.act(fl.obs[i].astype(np.float32))
         actions[i] = np.asarray(a, dtype=np.float64).reshape(3)
     both = np.isfinite(actions) & np.isfinite(fl.action)

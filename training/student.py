@@ -9,6 +9,9 @@ attack label, then trains the student on the buffer with the paper's Eq. 3:
 where l_bar = teacher(O_t, X_t). The reconstruction head is trained on the *true* O_t (the
 simulator's clean state), not the spoofed one it reads: it is the student's estimate of what the
 spoofing hides, and an auxiliary target that pushes the LSTM to track the offset.
+With ``kind = "tracking"`` (:class:`armor_mav.models.TrackingStudent`, the shipped one) the student
+estimates X_t itself and its latent is the frozen teacher's on (O_t, X_hat_t); two more terms train that
+estimate against the true X_t: ``offset`` (the GPS position offset, its running sum) and ``priv`` (all of X_t).
 The student runs over whole flights with truncated back-propagation
 (state carried between chunks), exactly as it is stepped at deployment.
 """
@@ -23,7 +26,10 @@ from tqdm import tqdm
 
 from armor_mav import models
 from armor_mav.inference import NumpyStudent
+from armor_mav.observation import BIAS_SLICE
 from training.common import Curve, Timer, episode_attack_name, make_env, plot_curve, write_json
+
+BIAS_START = BIAS_SLICE.start  # X_t's bias block starts with the GPS position offset (3)
 
 
 def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, noise: float,
@@ -114,7 +120,7 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                 if m.sum() == 0:
                     break
                 out, state = student(x[:, sl], state)
-                state = (state[0].detach(), state[1].detach())
+                state = tuple(t.detach() for t in state)
                 n = m.sum()
                 lat = (((out["features"] - l_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
                 act = (((policy(out["features"]) - a_bar[:, sl]) ** 2).sum(-1) * m).sum() / n
@@ -122,12 +128,20 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                     out["attack"], b["label"][:, sl], reduction="none").mean(-1) * m).sum() / n
                 rec = (((out["recon"] - models.scale_obs(b["true"][:, sl])) ** 2).mean(-1) * m).sum() / n
                 loss = w["latent"] * lat + w["action"] * act + w["attack"] * att + w["recon"] * rec
+                terms = {"latent": lat, "action": act, "attack": att, "recon": rec}
+                if "priv" in out:  # TrackingStudent: its estimate of X_t, the GPS offset weighted apart
+                    err = (out["priv"] - b["priv"][:, sl] / models.PRIV_SCALE_T) ** 2
+                    k = BIAS_START
+                    terms["offset"] = (err[..., k:k + 3].mean(-1) * m).sum() / n
+                    terms["vel_offset"] = (err[..., k + 3:k + 6].mean(-1) * m).sum() / n
+                    terms["priv"] = (err.mean(-1) * m).sum() / n
+                    loss = loss + sum(w.get(key, 0.0) * terms[key] for key in ("offset", "vel_offset", "priv"))
                 opt.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(student.parameters(), float(tc["grad_clip"]))
                 opt.step()
-                for k, v in (("latent", lat), ("action", act), ("attack", att), ("recon", rec)):
-                    logs[k].append(float(v.detach()))
+                for k, v in terms.items():
+                    logs.setdefault(k, []).append(float(v.detach()))
     return {k: float(np.mean(v)) for k, v in logs.items() if v}
 
 
@@ -141,9 +155,17 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
     for p in list(teacher.parameters()) + list(policy.parameters()):
         p.requires_grad_(False)
     sc, tc = cfg["student"], cfg["train"]
-    student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]),
-                                 bool(sc.get("use_action", False)))
-    opt = torch.optim.Adam(student.parameters(), lr=float(tc["lr"]))
+    if sc.get("kind", "lstm") == "tracking":
+        if not teacher.corrected:
+            raise ValueError("a tracking student reads its latent through the teacher's encoder on (O_t, X_hat): "
+                             "it needs a teacher trained with corrected_input = true")
+        student = models.TrackingStudent(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]), teacher.hidden,
+                                         bool(sc.get("integrate_velocity", False)), int(sc.get("action_lags", 0)))
+        student.teacher.load_state_dict(teacher.state_dict())  # frozen copy: the latent is read through it
+    else:
+        student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]),
+                                     bool(sc.get("use_action", False)))
+    opt = torch.optim.Adam([p for p in student.parameters() if p.requires_grad], lr=float(tc["lr"]))
     ckpt = out / "student_checkpoint.pt"
     start, history, steps, buffer, logs = 0, [], 0, [], {}
     curve = Curve(out / "curve.csv")

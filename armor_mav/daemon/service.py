@@ -462,7 +462,9 @@ class Daemon:
             if t_s - self._settle_since >= self.cfg.settle_s:
                 self._settle_since = None
                 if self.wp < len(self.cfg.waypoints) - 1:
+                    old_goal = self.goal
                     self.wp += 1
+                    self.ctrl.goal_moved(old_goal - self.goal)
                     self.say(f"waypoint {self.wp} reached, next {tuple(self.goal)}")
                 elif not self.mission_done:
                     self.mission_done = True
