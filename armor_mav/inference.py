@@ -67,6 +67,13 @@ class NumpyStudent:
             self.action_lags = student.action_lags
             if self.action_lags:
                 self.w_skip, self.b_skip = _w(student.priv_skip)
+            self.gps_velocity = student.gps_velocity
+            self.attack_gate = student.attack_gate
+            if self.attack_gate:
+                self.w_xg, self.b_xg = _w(student.x_gate)
+            if self.gps_velocity:
+                w, self.b_gv = _w(student.gps_vel)
+                self.w_gv_h, self.w_gv_x = w[:self.hidden], w[self.hidden:]
             if self.integrate_velocity:
                 self.w_igate, self.b_igate = _w(student.integrate_gate)
             self.teacher = NumpyTeacherEncoder(student.teacher)
@@ -116,12 +123,17 @@ class NumpyStudent:
         if self.action_lags:
             seq = np.concatenate([self.past_actions, x_in[None, -oc.ACTION_DIM:]])
             lagged = [seq[models.MAX_LAG - lag] for lag in models.ACTION_LAGS]
-            xp = xp + np.concatenate([x_in, *lagged]) @ self.w_skip + self.b_skip
+            skip_in = np.concatenate([x_in, *lagged])
+            xp = xp + skip_in @ self.w_skip + self.b_skip
             self.past_actions = seq[1:]
+            if self.gps_velocity:
+                step = step + (self.h @ self.w_gv_h + skip_in @ self.w_gv_x + self.b_gv) * F32(models._V_TO_P)
         if self.integrate_velocity:
             step = step + _sigmoid(self.h @ self.w_igate + self.b_igate) * xp[k + 3:k + 6] * F32(models._V_TO_P)
         self.offset = self.offset + step
         xp[k:k + 3] = self.offset
+        if self.attack_gate:
+            xp = _sigmoid(self.h @ self.w_xg + self.b_xg) * xp
         mu, logvar = self.teacher(obs_s, xp)
         sigma = np.exp(F32(0.5) * logvar)
         return {"mu": mu, "logvar": logvar, "sigma": sigma, "features": np.concatenate([mu, sigma]),

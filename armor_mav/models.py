@@ -178,16 +178,23 @@ class TrackingStudent(nn.Module):
     did not manage (its estimate of a 15 m drift saturated near 4 m and decayed; RESULTS.md). The other
     components of X_hat (masks, velocity / attitude biases, attack times) come from a linear head on h.
     With ``action_lags`` a linear path from the step input and the actions of the last half second
-    (``ACTION_LAGS``) adds to X_hat: the velocity the actions explain, against the one reported.
+    (``ACTION_LAGS``) adds to X_hat: the velocity the actions explain, against the one reported. With
+    ``gps_velocity`` (needs ``action_lags``) a head estimates the GPS part of the velocity offset from h and
+    that path, and B grows by it (ungated: a GPS offset is the integral of its velocity offset). With
+    ``attack_gate`` X_hat is scaled by a learned gate in [0, 1]: the teacher, trained on X_t = 0 exactly
+    without attack, flies imprecisely on small non-zero estimates (0.7-0.9 m off the goal).
     State: (h, c, B[, last actions]). Input per step as :class:`StudentLSTM` with ``use_action``.
     """
 
     def __init__(self, hidden: int = 64, latent: int = LATENT_DIM, delta_gain: float = 10.0,
-                 teacher_hidden: int = 128, integrate_velocity: bool = False, action_lags: int = 0) -> None:
+                 teacher_hidden: int = 128, integrate_velocity: bool = False, action_lags: int = 0,
+                 gps_velocity: bool = False, attack_gate: bool = False) -> None:
         super().__init__()
         self.hidden, self.latent, self.delta_gain, self.teacher_hidden = hidden, latent, delta_gain, teacher_hidden
         self.integrate_velocity = integrate_velocity
         self.action_lags = action_lags
+        self.gps_velocity = gps_velocity
+        self.attack_gate = attack_gate
         self.use_action = True
         self.in_dim = 2 * oc.OBS_DIM + oc.ACTION_DIM
         self.inp = nn.Sequential(nn.Linear(self.in_dim, hidden), nn.ELU())
@@ -205,6 +212,12 @@ class TrackingStudent(nn.Module):
             self.priv_skip = nn.Linear(self.in_dim + oc.ACTION_DIM * len(ACTION_LAGS), oc.PRIV_DIM)
             nn.init.zeros_(self.priv_skip.weight)
             nn.init.zeros_(self.priv_skip.bias)
+        if gps_velocity:  # the GPS part of the velocity offset (from h and the skip input); B grows by it * dt
+            self.gps_vel = nn.Linear(hidden + self.in_dim + oc.ACTION_DIM * len(ACTION_LAGS), 3)
+            nn.init.zeros_(self.gps_vel.weight)
+            nn.init.zeros_(self.gps_vel.bias)
+        if attack_gate:  # X_hat is scaled by sigmoid(gate(h)): shut, the teacher sees the exact no-attack X_t = 0
+            self.x_gate = nn.Linear(hidden, 1)
         self.attack = nn.Linear(hidden, N_CLASSES)
         self.teacher = TeacherVAE(teacher_hidden, latent, corrected=True)
         self.teacher.requires_grad_(False)
@@ -234,16 +247,24 @@ class TrackingStudent(nn.Module):
             seq = torch.cat([past, a], dim=1)
             T = x.shape[1]
             lagged = [seq[:, MAX_LAG - lag:MAX_LAG - lag + T] for lag in ACTION_LAGS]
-            xp = xp + self.priv_skip(torch.cat([x, *lagged], dim=-1))
+            skip_in = torch.cat([x, *lagged], dim=-1)
+            xp = xp + self.priv_skip(skip_in)
             extra = (seq[:, -MAX_LAG:],)
+            if self.gps_velocity:
+                gps_vel = self.gps_vel(torch.cat([h, skip_in], dim=-1))  # OBS_SCALE velocity units
+                step = step + gps_vel * _V_TO_P
         if self.integrate_velocity:
             step = step + torch.sigmoid(self.integrate_gate(h)) * xp[..., k + 3:k + 6] * _V_TO_P
         offset = b0[:, None] + torch.cumsum(step, dim=1)
         xp = torch.cat([xp[..., :k], offset, xp[..., k + 3:]], dim=-1)
+        if self.attack_gate:
+            xp = torch.sigmoid(self.x_gate(h)) * xp
         obs_s = x[..., :oc.OBS_DIM]
         mu, logvar = self.teacher.encode(torch.cat([obs_s, xp], dim=-1))
         out = {"mu": mu, "logvar": logvar, "features": TeacherVAE.features(mu, logvar), "attack": self.attack(h),
                "recon": obs_s - xp[..., k:k + oc.OBS_DIM], "priv": xp}
+        if self.gps_velocity:
+            out["gps_vel"] = gps_vel
         return out, (hn, cn, offset[:, -1], *extra)
 
     def arch(self) -> dict:
@@ -253,6 +274,10 @@ class TrackingStudent(nn.Module):
             a["integrate_velocity"] = True
         if self.action_lags:
             a["action_lags"] = self.action_lags
+        if self.gps_velocity:
+            a["gps_velocity"] = True
+        if self.attack_gate:
+            a["attack_gate"] = True
         return a
 
 

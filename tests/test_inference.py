@@ -62,13 +62,15 @@ def test_shipped_armor_numpy_path_matches_torch():
 def _tracking_student(seed: int = 3, integrate_velocity: bool = False) -> models.TrackingStudent:
     torch.manual_seed(seed)
     s = models.TrackingStudent(hidden=32, integrate_velocity=integrate_velocity,
-                               action_lags=int(integrate_velocity)).eval()
+                               action_lags=int(integrate_velocity), gps_velocity=integrate_velocity,
+                               attack_gate=integrate_velocity).eval()
     with torch.no_grad():  # non-zero growth-rate head and open gates, so the running sums are exercised
         s.offset_rate.weight.normal_(0.0, 0.3)
         s.offset_rate.bias.normal_(0.0, 0.3)
         if integrate_velocity:
             s.integrate_gate.weight.normal_(0.0, 0.3)
             s.priv_skip.weight.normal_(0.0, 0.1)
+            s.gps_vel.weight.normal_(0.0, 0.1)
     return s
 
 

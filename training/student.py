@@ -134,8 +134,13 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                     k = BIAS_START
                     terms["offset"] = (err[..., k:k + 3].mean(-1) * m).sum() / n
                     terms["vel_offset"] = (err[..., k + 3:k + 6].mean(-1) * m).sum() / n
+                    if "gps_vel" in out:  # target: the velocity offset while GPS is attacked (sensor mask 0)
+                        pr = b["priv"][:, sl]
+                        target = pr[..., k + 3:k + 6] * pr[..., 0:1] / models.OBS_SCALE_T[3:6]
+                        terms["gps_vel"] = (((out["gps_vel"] - target) ** 2).mean(-1) * m).sum() / n
                     terms["priv"] = (err.mean(-1) * m).sum() / n
-                    loss = loss + sum(w.get(key, 0.0) * terms[key] for key in ("offset", "vel_offset", "priv"))
+                    extra = ("offset", "vel_offset", "priv", "gps_vel")
+                    loss = loss + sum(w.get(key, 0.0) * terms[key] for key in extra if key in terms)
                 opt.zero_grad()
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(student.parameters(), float(tc["grad_clip"]))
@@ -160,7 +165,8 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
             raise ValueError("a tracking student reads its latent through the teacher's encoder on (O_t, X_hat): "
                              "it needs a teacher trained with corrected_input = true")
         student = models.TrackingStudent(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]), teacher.hidden,
-                                         bool(sc.get("integrate_velocity", False)), int(sc.get("action_lags", 0)))
+                                         bool(sc.get("integrate_velocity", False)), int(sc.get("action_lags", 0)),
+                                         bool(sc.get("gps_velocity", False)), bool(sc.get("attack_gate", False)))
         student.teacher.load_state_dict(teacher.state_dict())  # frozen copy: the latent is read through it
     else:
         student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]),
