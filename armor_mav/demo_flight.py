@@ -87,16 +87,17 @@ def fly_one(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), takeoff: flo
 
 
 def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), weights_dir: str | None = None,
-             fly_for: float = 35.0, printer=print, injection: str = "observation") -> list[DemoResult]:
+             fly_for: float = 35.0, printer=print, injection: str = "observation",
+             scenario: str | Path = SCENARIO) -> list[DemoResult]:
     """Fly each controller through the GPS scenario, print the comparison, write a PNG per flight."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for name in controllers:
         t0 = time.monotonic()
-        printer(f"flying {name} through {SCENARIO.name} (SITL lockstep, {injection} injection, "
+        printer(f"flying {name} through {Path(scenario).name} (SITL lockstep, {injection} injection, "
                 f"{fly_for:g} s in control) ...")
-        r = fly_one(name, out, fly_for=fly_for, weights_dir=weights_dir, injection=injection)
+        r = fly_one(name, out, fly_for=fly_for, scenario=Path(scenario), weights_dir=weights_dir, injection=injection)
         png = replay.plot(replay.load(r.log), out / f"{name}.png")
         printer(f"  done in {time.monotonic() - t0:.0f} s: log {r.log}, plot {png}")
         results.append(r)
@@ -124,9 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controllers", default="armor,pid", help="comma-separated, first one is the main")
     ap.add_argument("--injection", choices=("observation", "estimator"), default="observation",
                     help="where the SITL applies the spoof (see armor-mav sitl --help)")
+    ap.add_argument("--scenario", default=str(SCENARIO), help="attack scenario TOML (times relative to arming)")
     a = ap.parse_args(argv)
     run_demo(a.out, tuple(c for c in a.controllers.split(",") if c), a.weights_dir, a.fly_for,
-             injection=a.injection)
+             injection=a.injection, scenario=a.scenario)
     return 0
 
 

@@ -265,6 +265,8 @@ class TrackingStudent(nn.Module):
                "recon": obs_s - xp[..., k:k + oc.OBS_DIM], "priv": xp}
         if self.gps_velocity:
             out["gps_vel"] = gps_vel
+        if self.attack_gate:
+            out["offset"] = offset  # the running sum itself, behind the gate (trained against the true offset)
         return out, (hn, cn, offset[:, -1], *extra)
 
     def arch(self) -> dict:

@@ -132,7 +132,11 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                 if "priv" in out:  # TrackingStudent: its estimate of X_t, the GPS offset weighted apart
                     err = (out["priv"] - b["priv"][:, sl] / models.PRIV_SCALE_T) ** 2
                     k = BIAS_START
-                    terms["offset"] = (err[..., k:k + 3].mean(-1) * m).sum() / n
+                    if "offset" in out:  # gated X_hat: train the running sum behind the gate as well
+                        off_err = (out["offset"] - b["priv"][:, sl, k:k + 3] / models.OBS_SCALE_T[:3]) ** 2
+                        terms["offset"] = ((err[..., k:k + 3] + off_err).mean(-1) * m).sum() / n
+                    else:
+                        terms["offset"] = (err[..., k:k + 3].mean(-1) * m).sum() / n
                     terms["vel_offset"] = (err[..., k + 3:k + 6].mean(-1) * m).sum() / n
                     if "gps_vel" in out:  # target: the velocity offset while GPS is attacked (sensor mask 0)
                         pr = b["priv"][:, sl]

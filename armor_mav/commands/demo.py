@@ -9,6 +9,7 @@ emulated autopilot alone in-process (no MAVLink, no learned controller).
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from armor_mav import __version__
 
@@ -20,7 +21,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--fly-for", type=float, default=35.0, help="seconds in control per flight")
     d.add_argument("--scripted", action="store_true",
                    help="instead: a scripted in-process flight of the emulated autopilot")
-    d.add_argument("--scenario", help="--scripted: attack scenario TOML (times relative to arming)")
+    d.add_argument("--scenario", help="attack scenario TOML, times relative to arming (default: "
+                                      "simulator/scenarios/gps_drift.toml; --scripted: none)")
+    d.add_argument("--weights-dir", help="learned controllers' weights (default: the package's)")
     d.add_argument("--airframe", default="x500", help="--scripted: airframe")
     d.add_argument("--seed", type=int, default=0, help="--scripted: seed")
     d.add_argument("--injection", choices=("estimator", "observation"), default=None,
@@ -38,7 +41,13 @@ def run(args: argparse.Namespace) -> int:
     if not names:
         raise ValueError("--controllers needs at least one name")
     print(f"armor-mav {__version__} demo: GPS spoofing in the SITL, controllers {', '.join(names)}")
-    run_demo(args.out, controllers=names, fly_for=args.fly_for, injection=args.injection or "observation")
+    from armor_mav.demo_flight import SCENARIO
+
+    scenario = args.scenario or SCENARIO
+    if not Path(scenario).is_file():
+        raise ValueError(f"no such scenario file: {scenario}")
+    run_demo(args.out, controllers=names, weights_dir=args.weights_dir, fly_for=args.fly_for,
+             injection=args.injection or "observation", scenario=scenario)
     return 0
 
 

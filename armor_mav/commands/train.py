@@ -16,6 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--config", help="TOML config (default: training/configs/STAGE.toml)")
     t.add_argument("--runs", help="output folder for runs (default: ./runs in the repository)")
     t.add_argument("--timesteps", type=int, help="override the config's training budget (env steps)")
+    t.add_argument("--iterations", type=int, help="student stages: DAgger iterations (overrides the config)")
     t.add_argument("--resume", action="store_true", help="continue from the run's last checkpoint")
     t.add_argument("--ship", action="store_true", help="copy the result into armor_mav/weights/")
     t.add_argument("--weights-dir", help="where --ship writes (default: the package's weights folder)")
@@ -29,12 +30,15 @@ def run(args: argparse.Namespace) -> int:
 
     if args.timesteps is not None and args.timesteps <= 0:
         raise UserError(f"--timesteps must be positive, got {args.timesteps}")
+    if args.iterations is not None and args.iterations <= 0:
+        raise UserError(f"--iterations must be positive, got {args.iterations}")
     from training import stages
 
     command = "armor-mav " + " ".join(sys.argv[1:])  # recorded in the weights' JSON record
     r = stages.run(args.stage, command, config=args.config, runs_dir=Path(args.runs) if args.runs else None,
                    resume=args.resume, timesteps=args.timesteps,
-                   ship_to=Path(args.weights_dir) if args.weights_dir else None, do_ship=args.ship)
+                   ship_to=Path(args.weights_dir) if args.weights_dir else None, do_ship=args.ship,
+                   overrides={"iterations": args.iterations} if args.iterations else None)
     rec = r["record"]
     print(f"{args.stage}: {rec.get('timesteps')} timesteps in {rec.get('wall_time_s')} s -> {r['model_path']}")
     if r["shipped"]:
