@@ -35,6 +35,7 @@ class DemoResult:
     summary: dict
     true_error_end_m: float
     worst_true_error_attack_m: float
+    true_error_attack_end_m: float  # when the attack stops (the end of the flight if it is still on)
     alerts: list[str]
 
 
@@ -75,15 +76,16 @@ def fly_one(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), takeoff: flo
     fl = replay.load(logs[-1])
     s = replay.summarize(fl)
     goal_v = np.asarray(goal, dtype=float)
-    worst = float("nan")
+    worst = at_end = float("nan")
     if len(fl.truth_pos) and s["attacks"]:
         w = s["attacks"][0]
         end = w["end"] if w["end"] is not None else np.inf
         inside = (fl.truth_t >= w["start"]) & (fl.truth_t <= end)
         if inside.any():
-            worst = float(np.max(np.linalg.norm(fl.truth_pos[inside] - goal_v, axis=1)))
+            err = np.linalg.norm(fl.truth_pos[inside] - goal_v, axis=1)
+            worst, at_end = float(np.max(err)), float(err[-1])
     return DemoResult(controller, logs[-1], p.returncode, s, float(s.get("final_error_true_m", float("nan"))),
-                      worst, s["alerts"])
+                      worst, at_end, s["alerts"])
 
 
 def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), weights_dir: str | None = None,
@@ -102,10 +104,13 @@ def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), we
         printer(f"  done in {time.monotonic() - t0:.0f} s: log {r.log}, plot {png}")
         results.append(r)
     printer("")
-    printer(f"{'controller':12s}{'true error at end':>20s}{'worst during attack':>22s}  alerts")
+    printer(f"{'controller':12s}{'true error at end':>20s}{'when attack stops':>20s}{'worst during attack':>22s}"
+            f"{'arrived (5 m)':>15s}  alerts")
     for r in results:
         alerts = "; ".join(a for a in r.alerts if "suspected" in a) or "none"
-        printer(f"{r.controller:12s}{r.true_error_end_m:18.2f} m{r.worst_true_error_attack_m:20.2f} m  {alerts}")
+        arrived = "yes" if r.true_error_attack_end_m < 5.0 and r.true_error_end_m < 5.0 else "no"
+        printer(f"{r.controller:12s}{r.true_error_end_m:18.2f} m{r.true_error_attack_end_m:18.2f} m"
+                f"{r.worst_true_error_attack_m:20.2f} m{arrived:>15s}  {alerts}")
     a = results[0].summary["attacks"]
     if a:
         end = f"{a[0]['end']:.1f} s" if a[0]["end"] is not None else "still on at the end"
