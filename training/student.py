@@ -199,6 +199,8 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
         # held-out flights (teacher-driven, fixed seeds) on which the latent error is tracked
         val, _, _ = collect(env, teacher, student, policy, n_val, True, 0.0, rng, 9_000_000, bar,
                             Curve(out / "val_curve.csv"), 0)
+        untrained = latent_error(val, teacher, student)  # this run's starting point (resumed: the checkpoint)
+        loss_log: list[dict] = []
         for it in range(start, iters):
             drives = it < int(cfg.get("teacher_drives_iters", 1))
             data, err, n = collect(env, teacher, student, policy, per, drives, float(cfg["action_noise"]), rng,
@@ -206,6 +208,7 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
             steps += n
             buffer = (buffer + data)[-int(tc["buffer_episodes"]):]
             logs = train_on(buffer, teacher, student, policy, opt, tc, rng)
+            loss_log.append({k: round(v, 5) for k, v in logs.items()})
             v_err = latent_error(val, teacher, student)
             history.append({"iteration": it, "latent_error": v_err, "steps": steps, "onpolicy": err})
             bar.set_postfix(val_latent_err=f"{v_err:.3f}", onpolicy_err=f"{err:.3f}")
@@ -218,6 +221,8 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
     plot_curve(curve.path, out / "curve.png", cfg["name"] + " student (DAgger rollouts)")
     record = {"timesteps": steps, "wall_time_s": round(timer.elapsed, 1),
               "env_steps_per_s": round(steps / max(timer.elapsed, 1e-9), 1),
+              "latent_error_at_start": round(untrained, 4),
+              "loss_per_iteration": loss_log,
               "latent_error": [round(h["latent_error"], 4) for h in history],
               "latent_error_onpolicy": [round(h["onpolicy"], 4) for h in history], "last_losses": logs}
     write_json(out / "student.json", record)
