@@ -1,4 +1,7 @@
-"""Single-step numpy inference for the deployed ARMOR networks (student LSTM + policy).
+"""Single-step numpy inference for the deployed ARMOR networks (student + policy).
+
+Both student kinds step here: the plain :class:`~armor_mav.models.StudentLSTM` and the shipped
+:class:`~armor_mav.models.TrackingStudent` (its X_t estimate, running offset and the teacher's encoder).
 
 The daemon steps the student once per telemetry tick with batch size one. At that size torch's
 per-call overhead dominates the arithmetic (about 1.5 ms per tick on a shared core for the
