@@ -10,8 +10,9 @@ where l_bar = teacher(O_t, X_t). The reconstruction head is trained on the *true
 simulator's clean state), not the spoofed one it reads: it is the student's estimate of what the
 spoofing hides, and an auxiliary target that pushes the LSTM to track the offset.
 With ``kind = "tracking"`` (:class:`armor_mav.models.TrackingStudent`, the shipped one) the student
-estimates X_t itself and its latent is the frozen teacher's on (O_t, X_hat_t); two more terms train that
-estimate against the true X_t: ``offset`` (the GPS position offset, its running sum) and ``priv`` (all of X_t).
+estimates X_t itself and its latent is the frozen teacher's on (O_t, X_hat_t); more terms train that
+estimate against the true X_t: ``offset`` (the GPS position offset, its running sum), ``vel_offset`` (the
+velocity offset), ``gps_vel`` (the velocity offset while GPS is attacked) and ``priv`` (all of X_t).
 The student runs over whole flights with truncated back-propagation
 (state carried between chunks), exactly as it is stepped at deployment.
 """
@@ -131,16 +132,16 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                 terms = {"latent": lat, "action": act, "attack": att, "recon": rec}
                 if "priv" in out:  # TrackingStudent: its estimate of X_t, the GPS offset weighted apart
                     err = (out["priv"] - b["priv"][:, sl] / models.PRIV_SCALE_T) ** 2
-                    k = BIAS_START
+                    kb = BIAS_START
                     if "offset" in out:  # gated X_hat: train the running sum behind the gate as well
-                        off_err = (out["offset"] - b["priv"][:, sl, k:k + 3] / models.OBS_SCALE_T[:3]) ** 2
-                        terms["offset"] = ((err[..., k:k + 3] + off_err).mean(-1) * m).sum() / n
+                        off_err = (out["offset"] - b["priv"][:, sl, kb:kb + 3] / models.OBS_SCALE_T[:3]) ** 2
+                        terms["offset"] = ((err[..., kb:kb + 3] + off_err).mean(-1) * m).sum() / n
                     else:
-                        terms["offset"] = (err[..., k:k + 3].mean(-1) * m).sum() / n
-                    terms["vel_offset"] = (err[..., k + 3:k + 6].mean(-1) * m).sum() / n
+                        terms["offset"] = (err[..., kb:kb + 3].mean(-1) * m).sum() / n
+                    terms["vel_offset"] = (err[..., kb + 3:kb + 6].mean(-1) * m).sum() / n
                     if "gps_vel" in out:  # target: the velocity offset while GPS is attacked (sensor mask 0)
                         pr = b["priv"][:, sl]
-                        target = pr[..., k + 3:k + 6] * pr[..., 0:1] / models.OBS_SCALE_T[3:6]
+                        target = pr[..., kb + 3:kb + 6] * pr[..., 0:1] / models.OBS_SCALE_T[3:6]
                         terms["gps_vel"] = (((out["gps_vel"] - target) ** 2).mean(-1) * m).sum() / n
                     terms["priv"] = (err.mean(-1) * m).sum() / n
                     extra = ("offset", "vel_offset", "priv", "gps_vel")
