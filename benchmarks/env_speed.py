@@ -15,8 +15,8 @@ Each row times (a) and (b) in alternating windows, ``--repeats`` of each, and ke
 best window of each (the machine is shared: the best window is the least disturbed one),
 so their ratio compares like with like. Rates are wall-clock env steps/s; beside them,
 steps per second of this process's CPU time, less sensitive to other processes.
-The gym-pybullet-drones HoverAviary figure is QUOTED from
-``shared/notes/simulator-and-method.md`` section 2.9, not measured here.
+The gym-pybullet-drones HoverAviary figure is QUOTED (``HOVER_AVIARY_PID_QUOTED``), not
+measured here.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ import numpy as np
 
 PHYSICS_PER_STEP = 8  # 240 Hz physics, 30 Hz control
 # QUOTED, not measured in this run: gym-pybullet-drones HoverAviary, PID actions,
-# PYB physics, 240/30 Hz, resets included, on a 2-vCPU Xeon (notes section 2.9).
+# PYB physics, 240/30 Hz, resets included, measured once on a 2-vCPU Xeon.
 HOVER_AVIARY_PID_QUOTED = 1530.0
 TARGET_FACTOR = 3.0
 
@@ -46,16 +46,17 @@ class _Clock:
 
 def bare_pybullet(seconds: float) -> tuple[float, float]:
     """Env steps/s (wall, CPU) of a bare loop: 8 x (applyExternalForce + stepSimulation)."""
+    from simulator.airframe import GRAVITY
     from simulator.quiet_pybullet import pybullet as p
 
     c = p.connect(p.DIRECT)
     try:
-        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setGravity(0, 0, -GRAVITY, physicsClientId=c)
         p.setTimeStep(1.0 / 240.0, physicsClientId=c)
         p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c), physicsClientId=c)
         shape = p.createCollisionShape(p.GEOM_CYLINDER, radius=0.3, height=0.12, physicsClientId=c)
         body = p.createMultiBody(2.0, shape, basePosition=[0, 0, 5], physicsClientId=c)
-        hover = [0.0, 0.0, 2.0 * 9.81]
+        hover = [0.0, 0.0, 2.0 * GRAVITY]
         n = 0
         clock = _Clock()
         deadline = clock.wall + seconds
@@ -152,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         return max(r[0] for r in runs), max(r[1] for r in runs)
 
     target = TARGET_FACTOR * HOVER_AVIARY_PID_QUOTED
-    print(f"HoverAviary PID 240/30 Hz (QUOTED from notes section 2.9, not measured): "
+    print(f"HoverAviary PID 240/30 Hz (QUOTED, not measured here): "
           f"{HOVER_AVIARY_PID_QUOTED:.0f} steps/s; target {TARGET_FACTOR:g}x = {target:.0f} steps/s")
     print("bare = 8 x (applyExternalForce + stepSimulation) per env step, measured beside each row")
     print(f"{'attack':>18} {'policy':>8} {'steps/s':>8} {'bare':>7} {'env/bare':>9} {'vs quoted':>10} "

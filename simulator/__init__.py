@@ -1,7 +1,8 @@
 """The simulated world: airframe, PyBullet physics, sensors, attacks, estimator, autopilot.
 
 Data flows one way: physics (truth) -> sensors -> attacks -> estimator -> autopilot
--> motors -> physics. Nothing here knows which controller flies the vehicle.
+-> motors -> physics (docs/design.md, "Data flow"). Nothing here knows which controller
+flies the vehicle.
 """
 
 from simulator.airframe import Airframe, load_airframe

@@ -61,6 +61,16 @@ class Airframe:
         object.__setattr__(self, "motor_dir", np.array([1.0, 1.0, -1.0, -1.0]))
 
     @property
+    def mixer(self) -> np.ndarray:
+        """The 4x4 matrix giving [thrust, roll, pitch, yaw torque] = mixer @ motor thrusts."""
+        return np.vstack([
+            np.ones(4),
+            -self.motor_xy[:, 1],  # roll torque from y offset
+            self.motor_xy[:, 0],  # pitch torque from x offset
+            -self.motor_dir * self.km / self.kf,  # yaw reaction torque
+        ])
+
+    @property
     def max_motor_thrust(self) -> float:
         return self.kf * self.max_rotor_speed**2
 

@@ -3,74 +3,34 @@
 Position -> velocity -> acceleration/thrust vector -> attitude -> body rates -> torques
 -> motor mixer, as PX4's multicopter controllers are cascaded. The outer loops run at
 ``outer_hz``, attitude and rate loops at the physics rate. Every loop uses the
-:class:`~simulator.estimator.EstimatedState` it is given - never the truth.
+estimate it is given (an :class:`~simulator.estimator.Estimator`'s output) - never the truth.
 
-The loops run on plain floats (``update_fast``, fed by the estimator's float outputs);
-:meth:`Autopilot.update` is the same on an ``EstimatedState``.
+The loops run on plain floats (:meth:`Autopilot.update`, fed by the estimator's float
+outputs); commands (arm, modes, setpoints) take the numpy ``EstimatedState``.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
-from enum import StrEnum
 
 import numpy as np
 
 from simulator.airframe import GRAVITY, Airframe, ControlGains
-from simulator.estimator import EstimatedState
-from simulator.rotations import Mat9, as_matrix, mat9, mat9_from_euler, wrap_angle
+from simulator.autopilot_interface import AttitudeTarget, AutopilotParams, Mode, PositionTarget
+from simulator.estimator import EstimatedState, Estimator
+from simulator.rotations import ZERO3, Mat9, mat9_from_euler, wrap_angle
 
-
-class Mode(StrEnum):
-    HOLD = "hold"
-    TAKEOFF = "takeoff"
-    LAND = "land"
-    RTL = "rtl"
-    OFFBOARD = "offboard"
-    POSITION = "position"
-
-
-@dataclass
-class PositionTarget:
-    """Offboard position/velocity/acceleration setpoint (NED); None fields are ignored."""
-
-    pos: np.ndarray | None = None
-    vel: np.ndarray | None = None
-    acc: np.ndarray | None = None
-    yaw: float | None = None
-    yaw_rate: float | None = None
-
-
-@dataclass
-class AttitudeTarget:
-    """Offboard attitude (roll, pitch, yaw rad) or body-rate setpoint plus thrust 0..1."""
-
-    thrust: float
-    euler: tuple[float, float, float] | None = None
-    rates: tuple[float, float, float] | None = None
-
-
-@dataclass(frozen=True)
-class AutopilotParams:
-    takeoff_alt: float = 2.5  # MIS_TAKEOFF_ALT (m)
-    takeoff_speed: float = 1.5  # MPC_TKO_SPEED (m/s)
-    land_speed: float = 0.7  # MPC_LAND_SPEED (m/s)
-    rtl_alt: float = 10.0  # RTL_RETURN_ALT (m)
-    offboard_loss_timeout: float = 1.0  # COM_OF_LOSS_T (s)
-    disarm_after_land: float = 2.0  # COM_DISARM_LAND (s)
-    idle_throttle: float = 0.05
+__all__ = ["AttitudeTarget", "Autopilot", "AutopilotParams", "Mode", "PositionTarget"]
 
 
 _MAX_FLOAT = 1.7976931348623157e308
 _NAN3 = (math.nan, math.nan, math.nan)
-_ZERO3 = (0.0, 0.0, 0.0)
 
 
 def _finite_or_zero(v) -> tuple[float, float, float]:
     """``np.nan_to_num`` of a 3-vector as floats: NaN -> 0, +-inf -> +-largest float."""
-    if v is _ZERO3:
+    if v is ZERO3:
         return v
     x, y, z = v.tolist() if isinstance(v, np.ndarray) else (float(c) for c in v)
     if math.isfinite(x) and math.isfinite(y) and math.isfinite(z):
@@ -86,24 +46,9 @@ def _floats3(v) -> tuple[float, float, float]:
 _OFFBOARD, _TAKEOFF = Mode.OFFBOARD, Mode.TAKEOFF  # (module constants: enum attribute lookups are slow)
 
 
-class _EstimateFloats:
-    """An :class:`EstimatedState` in the float form ``update_fast`` reads."""
-
-    __slots__ = ("out_pos", "out_vel", "out_rot", "out_euler", "out_rates", "_est")
-
-    def __init__(self, est: EstimatedState) -> None:
-        self.out_pos = _floats3(est.pos)
-        self.out_vel = _floats3(est.vel)
-        self.out_rot = mat9(est.rot)
-        self.out_euler = tuple(float(a) for a in est.euler)
-        self.out_rates = _floats3(est.rates)
-        self._est = est
-
-    def publish(self) -> EstimatedState:
-        return self._est
-
-
 class Autopilot:
+    """Arming, modes and the cascaded controller of one airframe (fixed at construction)."""
+
     def __init__(self, airframe: Airframe, physics_hz: float, outer_hz: float = 60.0,
                  params: AutopilotParams | None = None) -> None:
         self._c: tuple | None = None
@@ -112,9 +57,8 @@ class Autopilot:
         self.dt = 1.0 / physics_hz
         self.outer_every = max(1, round(physics_hz / outer_hz))
         self.params = params or AutopilotParams()
-        self._mix_inv = None
+        self._mix_inv = np.linalg.inv(airframe.mixer)
         self.events: deque[str] = deque(maxlen=64)
-        self._build_mixer()
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -131,10 +75,10 @@ class Autopilot:
         self.last_setpoint_time = -1e9
         self.home = self.hold_pos.copy()
         self._tick = 0
-        self._vel_int = _ZERO3
-        self._rate_int = _ZERO3
-        self._prev_rate_err = _ZERO3
-        self._prev_vel = _ZERO3
+        self._vel_int = ZERO3
+        self._rate_int = ZERO3
+        self._prev_rate_err = ZERO3
+        self._prev_vel = ZERO3
         self._att_sp9: tuple[Mat9, float] = ((1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), yaw)
         self._thrust = 0.0
         self._rates_sp_direct: tuple[float, float, float] | None = None
@@ -143,20 +87,6 @@ class Autopilot:
         self._landed_since: float | None = None
         self._cmd = (0.0, 0.0, 0.0, 0.0)
         self._cmd_array: np.ndarray | None = None
-
-    def _build_mixer(self) -> None:
-        af = self.af
-        mix = np.vstack([np.ones(4), -af.motor_xy[:, 1], af.motor_xy[:, 0], -af.motor_dir * af.km / af.kf])
-        self._mix_inv = np.linalg.inv(mix)
-        self._c = None
-
-    @property
-    def af(self) -> Airframe:
-        return self._af
-
-    @af.setter
-    def af(self, airframe: Airframe) -> None:
-        self._af, self._c = airframe, None
 
     @property
     def g(self) -> ControlGains:
@@ -168,8 +98,8 @@ class Autopilot:
         self._g, self._c = gains, None
 
     def _consts(self) -> tuple:
-        """Inner-loop gains and airframe numbers as floats (rebuilt when ``g`` or ``af`` is replaced)."""
-        g, af = self._g, self._af
+        """Inner-loop gains and airframe numbers as floats (rebuilt when ``g`` is replaced)."""
+        g, af = self._g, self.af
         self._c = (
             tuple(float(x) for x in g.att_p), tuple(float(x) for x in g.max_rate),
             tuple(float(x) for x in g.rate_p), tuple(float(x) for x in g.rate_i),
@@ -186,20 +116,6 @@ class Autopilot:
             self._cmd_array = np.array(self._cmd)
         return self._cmd_array
 
-    @rotor_cmd.setter
-    def rotor_cmd(self, w) -> None:
-        self._cmd = tuple(float(x) for x in np.broadcast_to(np.asarray(w, dtype=float), (4,)))
-        self._cmd_array = None
-
-    @property
-    def _att_sp(self) -> tuple[np.ndarray, float]:
-        """Attitude setpoint (body->NED matrix) and its yaw."""
-        return as_matrix(self._att_sp9[0]), self._att_sp9[1]
-
-    @_att_sp.setter
-    def _att_sp(self, value: tuple[np.ndarray, float]) -> None:
-        self._att_sp9 = (mat9(value[0]), float(value[1]))
-
     # ---------------------------------------------------------------- commands
     def arm(self, est: EstimatedState) -> tuple[bool, str]:
         if self.armed:
@@ -212,7 +128,7 @@ class Autopilot:
         self.hold_pos = est.pos.copy()
         self.hold_yaw = est.euler[2]
         self.home = est.pos.copy()
-        self._vel_int = _ZERO3
+        self._vel_int = ZERO3
         self.events.append("Armed")
         return True, "armed"
 
@@ -257,15 +173,12 @@ class Autopilot:
         self.last_setpoint_time = self.time
 
     # -------------------------------------------------------------- the loops
-    def update(self, est: EstimatedState) -> np.ndarray:
-        """One physics step: returns commanded rotor speeds (rad/s)."""
-        self.update_fast(_EstimateFloats(est))
-        return self.rotor_cmd
-
-    def update_fast(self, e) -> tuple[float, float, float, float]:
-        """:meth:`update` on an estimate in float form: an object with ``out_pos``, ``out_vel``,
-        ``out_rot`` (row-major 9-tuple), ``out_euler``, ``out_rates`` and ``publish()`` giving
-        the :class:`EstimatedState` (needed only when the mode changes)."""
+    def update(self, e: Estimator) -> tuple[float, float, float, float]:
+        """One physics step on the estimate ``e`` in float form; returns the commanded rotor speeds
+        (rad/s). ``e`` is an :class:`~simulator.estimator.Estimator` or anything with its float
+        outputs ``out_pos``, ``out_vel``, ``out_rot`` (row-major 9-tuple), ``out_euler``,
+        ``out_rates`` and ``publish()`` giving the :class:`EstimatedState` (read only when the
+        mode changes)."""
         now = self.time = self.time + self.dt
         self._cmd_array = None
         mode = self.mode
@@ -275,8 +188,8 @@ class Autopilot:
             mode = self.mode
         if not self.armed:
             self._cmd = (0.0, 0.0, 0.0, 0.0)
-            self._vel_int = _ZERO3
-            self._rate_int = _ZERO3
+            self._vel_int = ZERO3
+            self._rate_int = ZERO3
             return self._cmd
         if self.landed and mode != _TAKEOFF and mode != _OFFBOARD:
             if mode == Mode.LAND:
@@ -292,14 +205,14 @@ class Autopilot:
     def _idle(self) -> None:
         w = math.sqrt(self.params.idle_throttle * self.af.max_motor_thrust / self.af.kf)
         self._cmd = (w, w, w, w)
-        self._vel_int = _ZERO3
-        self._rate_int = _ZERO3
+        self._vel_int = ZERO3
+        self._rate_int = ZERO3
 
     def _outer(self, e, dt: float) -> None:
         p, g = self.params, self.g
         ex, ey, ez = e.out_pos
         pos_sp = _floats3(self.hold_pos)
-        vel_ff, acc_ff, yaw_sp = _ZERO3, _ZERO3, self.hold_yaw
+        vel_ff, acc_ff, yaw_sp = ZERO3, ZERO3, self.hold_yaw
         self._rates_sp_direct = None
         mode = self.mode
         if mode == _TAKEOFF:
@@ -329,8 +242,8 @@ class Autopilot:
                 self._attitude_target(t)
                 return
             pos_sp = _floats3(t.pos) if t.pos is not None else _NAN3
-            vel_ff = t.vel if t.vel is not None else _ZERO3
-            acc_ff = t.acc if t.acc is not None else _ZERO3
+            vel_ff = t.vel if t.vel is not None else ZERO3
+            acc_ff = t.acc if t.acc is not None else ZERO3
             if t.yaw is not None and math.isfinite(t.yaw):
                 yaw_sp = t.yaw
             elif t.yaw_rate is not None and math.isfinite(t.yaw_rate):
@@ -393,7 +306,7 @@ class Autopilot:
         self._att_sp9 = ((xx, yx, zx, xy, yy, zy, xz, yz, zz), yaw_sp)
         self._thrust = self.af.mass * n
 
-    def _attitude_target(self, t: AttitudeTarget, est: EstimatedState | None = None) -> None:
+    def _attitude_target(self, t: AttitudeTarget) -> None:
         thrust = min(max(t.thrust, 0.0), 1.0) * 4.0 * self.af.max_motor_thrust
         self._thrust = thrust
         if t.rates is not None:
@@ -406,13 +319,13 @@ class Autopilot:
         if not descending and self._thrust < 0.8 * self.af.mass * GRAVITY:
             if self._landed_since is None:
                 self._landed_since = self.time
-            if self.time - self._landed_since > 0.7 and not self.landed:
+            if self.time - self._landed_since > self.params.land_trigger_time and not self.landed:
                 self.landed = True
                 self.events.append("Landing detected")
         else:
             self._landed_since = None
         if self.landed and self._landed_since is not None and (
-            self.time - self._landed_since > 0.7 + self.params.disarm_after_land
+            self.time - self._landed_since > self.params.land_trigger_time + self.params.disarm_after_land
         ):
             self.disarm()
             self.mode = Mode.HOLD

@@ -20,23 +20,21 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simulator.airframe import GRAVITY
-from simulator.rotations import Mat9, Vec3, as_matrix, euler_from_mat9, mat9_from_euler, mat9_step, wrap_angle
-from simulator.sensors import RawReadings, SensorReadings
-
-GRAVITY_NED = np.array([0.0, 0.0, GRAVITY])
+from simulator.rotations import ZERO3, Mat9, Vec3, as_matrix, euler_from_mat9, mat9_from_euler, mat9_step, wrap_angle
+from simulator.sensors import RawReadings, SensorConfig
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
     k_tilt: float = 0.5  # 1/s, accelerometer tilt correction
     k_heading: float = 0.8  # 1/s, magnetometer heading correction
-    gps_pos_gain: float = 0.35  # per GPS update (10 Hz)
+    gps_pos_gain: float = 0.35  # per GPS update (at SensorConfig.gps_hz)
     gps_vel_from_pos: float = 0.3  # velocity correction from position innovation (1/s per update)
     gps_vel_gain: float = 0.3
     gps_z_gain: float = 0.03  # GPS height is secondary to the barometer
-    baro_gain: float = 0.08  # per baro update (50 Hz)
+    baro_gain: float = 0.08  # per baro update (at SensorConfig.baro_hz)
     baro_vel_gain: float = 0.08
-    flow_gain: float = 0.08  # per flow update (30 Hz)
+    flow_gain: float = 0.08  # per flow update (at SensorConfig.flow_hz)
     gps_gate: float = 5.0  # m, horizontal innovation beyond which a GPS fix is rejected
     gps_reset_timeout: float = 5.0  # s of continuous rejection before resetting to GPS
 
@@ -55,19 +53,23 @@ class EstimatedState:
 
 
 class Estimator:
-    """The filter. Its loop runs on plain floats (``update_fast``); ``state`` is the numpy
-    :class:`EstimatedState` (one persistent object, refreshed by :meth:`publish`)."""
+    """The filter. Its loop runs on plain floats (:meth:`update`); ``state`` is the numpy
+    :class:`EstimatedState` (one persistent object, refreshed by :meth:`publish`).
 
-    def __init__(self, dt: float, config: EstimatorConfig | None = None) -> None:
+    ``gps_hz`` is the rate of GPS fixes, from which the linear acceleration is differentiated."""
+
+    def __init__(self, dt: float, config: EstimatorConfig | None = None,
+                 gps_hz: float = SensorConfig.gps_hz) -> None:
         self.dt = dt
         self.cfg = config or EstimatorConfig()
+        self.gps_hz = gps_hz
         self.reset(np.zeros(3), 0.0)
 
     def reset(self, pos: np.ndarray, yaw: float, vel: np.ndarray | None = None) -> None:
         self._r: Mat9 = mat9_from_euler(0.0, 0.0, yaw)  # internal, un-spoofed by the attitude channel
         self._p: Vec3 = tuple(float(x) for x in np.asarray(pos, dtype=float))
-        self._v: Vec3 = (0.0, 0.0, 0.0) if vel is None else tuple(float(x) for x in np.asarray(vel, dtype=float))
-        self._lin_acc: Vec3 = (0.0, 0.0, 0.0)
+        self._v: Vec3 = ZERO3 if vel is None else tuple(float(x) for x in np.asarray(vel, dtype=float))
+        self._lin_acc: Vec3 = ZERO3
         self._last_gps_vel: Vec3 | None = None
         self._rejected_since: float | None = None
         self._t = 0.0
@@ -76,27 +78,11 @@ class Estimator:
         self.out_vel: Vec3 = self._v
         self.out_rot: Mat9 = self._r
         self.out_euler: Vec3 = (0.0, 0.0, yaw)
-        self.out_rates: Vec3 = (0.0, 0.0, 0.0)
+        self.out_rates: Vec3 = ZERO3
         self.gps_rejected = False
         self.gps_innovation = 0.0
         self.state = EstimatedState(np.array(self._p), np.array(self._v), as_matrix(self._r),
                                     (0.0, 0.0, yaw), np.zeros(3))
-
-    @property
-    def pos(self) -> np.ndarray:
-        return np.array(self._p)
-
-    @pos.setter
-    def pos(self, v) -> None:
-        self._p = tuple(float(x) for x in np.asarray(v, dtype=float))
-
-    @property
-    def vel(self) -> np.ndarray:
-        return np.array(self._v)
-
-    @vel.setter
-    def vel(self, v) -> None:
-        self._v = tuple(float(x) for x in np.asarray(v, dtype=float))
 
     def publish(self) -> EstimatedState:
         """Write the last update's outputs into ``state`` (new arrays) and return it."""
@@ -110,12 +96,9 @@ class Estimator:
         st.gps_innovation = self.gps_innovation
         return st
 
-    def update(self, r: SensorReadings) -> EstimatedState:
-        self.update_fast(RawReadings.from_readings(r))
-        return self.publish()
-
-    def update_fast(self, r: RawReadings) -> None:
-        """One filter step on plain-float readings; results in the ``out_*`` fields."""
+    def update(self, r: RawReadings) -> None:
+        """One filter step on plain-float readings; results in the ``out_*`` fields (:meth:`publish`
+        copies them into ``state``)."""
         c, dt = self.cfg, self.dt
         self._t += dt
         # --- attitude: gyro integration + tilt + heading correction ---
@@ -156,7 +139,7 @@ class Estimator:
         py += vy * dt
         pz += vz * dt
         if r.new_gps:
-            gp, gv = r.gps_pos, r.gps_vel
+            gp, gv, gps_hz = r.gps_pos, r.gps_vel, self.gps_hz
             ix, iy, iz = gp[0] - px, gp[1] - py, gp[2] - pz
             h = math.hypot(ix, iy)
             self.gps_innovation = h
@@ -182,7 +165,7 @@ class Estimator:
             last = self._last_gps_vel
             if last is not None:
                 la = self._lin_acc
-                self._lin_acc = tuple(0.7 * la[i] + 0.3 * min(max((gv[i] - last[i]) * 10.0, -15.0), 15.0)
+                self._lin_acc = tuple(0.7 * la[i] + 0.3 * min(max((gv[i] - last[i]) * gps_hz, -15.0), 15.0)
                                       for i in range(3))
             self._last_gps_vel = gv
         if r.new_baro:

@@ -13,6 +13,7 @@ the numpy :class:`TrueState` only when it is read.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,12 +36,6 @@ class TrueState:
     rates: np.ndarray  # body rates p, q, r (rad/s)
     on_ground: bool
     impact_speed: float  # vertical speed at the last touchdown (m/s)
-
-    def copy(self) -> TrueState:
-        return TrueState(
-            self.pos.copy(), self.vel.copy(), self.acc.copy(), self.rot.copy(),
-            self.rates.copy(), self.on_ground, self.impact_speed,
-        )
 
 
 class QuadPhysics:
@@ -73,16 +68,7 @@ class QuadPhysics:
             angularDamping=0.0, lateralFriction=0.8, restitution=0.0, physicsClientId=c,
         )
         self.rest_height = airframe.collision_height / 2.0
-        mix = np.vstack(
-            [
-                np.ones(4),
-                -airframe.motor_xy[:, 1],  # roll torque from y offset
-                airframe.motor_xy[:, 0],  # pitch torque from x offset
-                -airframe.motor_dir * airframe.km / airframe.kf,  # yaw reaction torque
-            ]
-        )
-        self.mix = mix  # [T, tx, ty, tz] = mix @ motor_thrusts
-        self._mix_rows = tuple(tuple(float(v) for v in row) for row in mix[1:])
+        self._mix_rows = tuple(tuple(float(v) for v in row) for row in airframe.mixer[1:])  # torque rows
         self._rotor = [0.0, 0.0, 0.0, 0.0]
         self._alpha = min(1.0, dt / airframe.motor_time_constant)
         self._top, self._kf = float(airframe.max_rotor_speed), float(airframe.kf)
@@ -111,23 +97,6 @@ class QuadPhysics:
             )
         return self._state
 
-    @state.setter
-    def state(self, s: TrueState) -> None:
-        self.pos, self.vel, self.acc = (tuple(np.asarray(v, dtype=float).tolist()) for v in (s.pos, s.vel, s.acc))
-        self.rot = tuple(np.asarray(s.rot, dtype=float).ravel().tolist())
-        self.rates = tuple(np.asarray(s.rates, dtype=float).tolist())
-        self.on_ground, self.impact_speed = bool(s.on_ground), float(s.impact_speed)
-        self._state = s
-
-    @property
-    def rotor_speed(self) -> np.ndarray:
-        """Current (lagged) rotor speeds, rad/s."""
-        return np.array(self._rotor)
-
-    @rotor_speed.setter
-    def rotor_speed(self, w) -> None:
-        self._rotor = [float(x) for x in np.broadcast_to(np.asarray(w, dtype=float), (4,))]
-
     # ------------------------------------------------------------------ stepping
     def reset(self, pos_ned: np.ndarray, yaw: float = 0.0, rotor_speed: float = 0.0,
               vel_ned: np.ndarray | None = None) -> None:
@@ -148,14 +117,10 @@ class QuadPhysics:
         self._impact = 0.0
         self.impact_speed = 0.0
 
-    def step(self, rotor_cmd) -> TrueState:
-        """Advance one physics step with commanded rotor speeds (rad/s)."""
-        w = np.asarray(rotor_cmd, dtype=float).tolist()
-        self.step_fast(w[0], w[1], w[2], w[3])
-        return self.state
-
-    def step_fast(self, w1: float, w2: float, w3: float, w4: float) -> None:
-        """:meth:`step` without building the numpy state."""
+    def step(self, rotor_cmd: Sequence[float]) -> None:
+        """Advance one physics step with the four commanded rotor speeds (rad/s, floats); the float
+        fields then hold the new truth (``state`` builds its numpy form when read)."""
+        w1, w2, w3, w4 = rotor_cmd
         top, a, kf = self._top, self._alpha, self._kf
         # clip to [0, max] (a NaN passes, as with np.clip), then the first-order motor lag
         w1 = 0.0 if w1 < 0.0 else (top if w1 > top else w1)

@@ -48,33 +48,18 @@ def quaternion_from_matrix(r: np.ndarray) -> tuple[float, float, float, float]:
     return ((r[1, 0] - r[0, 1]) / s, (r[0, 2] + r[2, 0]) / s, (r[1, 2] + r[2, 1]) / s, 0.25 * s)
 
 
-def rotation_step(r: np.ndarray, omega: np.ndarray, dt: float) -> np.ndarray:
-    """Integrate body rates over dt (Rodrigues), keeping R orthonormal."""
-    wx, wy, wz = omega * dt
-    angle = math.sqrt(wx * wx + wy * wy + wz * wz)
-    if angle < 1e-12:
-        return r
-    k = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]]) / angle
-    dr = np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * (k @ k)
-    return r @ dr
-
-
 def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """3-vector cross product (np.cross costs ~20 us of argument handling per call)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 # ---------------------------------------------------------------------------
 # Scalar versions for the simulator's hot loop. A 3x3 matrix is a flat row-major
 # 9-tuple (r00, r01, r02, r10, ..., r22) and a vector a 3-tuple of floats: at this
-# size plain floats are ~10x cheaper than numpy's per-call overhead.
+# size numpy's per-call overhead costs more than the arithmetic.
 
 Mat9 = tuple[float, float, float, float, float, float, float, float, float]
 Vec3 = tuple[float, float, float]
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
 def mat9_from_euler(roll: float, pitch: float, yaw: float) -> Mat9:
@@ -96,7 +81,7 @@ def euler_from_mat9(r: Mat9) -> Vec3:
 
 
 def mat9_step(r: Mat9, wx: float, wy: float, wz: float, dt: float) -> Mat9:
-    """``rotation_step`` on a row-major 9-tuple: R @ exp([w dt]x) by Rodrigues' formula."""
+    """Integrate body rates over ``dt``: R @ exp([w dt]x) by Rodrigues' formula, keeping R orthonormal."""
     wx, wy, wz = wx * dt, wy * dt, wz * dt
     angle = math.sqrt(wx * wx + wy * wy + wz * wz)
     if angle < 1e-12:

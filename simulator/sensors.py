@@ -15,10 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simulator.airframe import GRAVITY
-from simulator.physics import TrueState
-
-GRAVITY_NED = np.array([0.0, 0.0, GRAVITY])
-_ZERO3 = (0.0, 0.0, 0.0)
+from simulator.rotations import ZERO3, Mat9, Vec3
 
 
 @dataclass(frozen=True)
@@ -66,15 +63,15 @@ class RawReadings:
                  "attitude_offset", "rate_offset", "new_gps", "new_baro", "new_mag", "new_flow")
 
     def __init__(self) -> None:
-        self.gyro = _ZERO3
+        self.gyro = ZERO3
         self.accel = (0.0, 0.0, -GRAVITY)
-        self.gps_pos = _ZERO3
-        self.gps_vel = _ZERO3
+        self.gps_pos = ZERO3
+        self.gps_vel = ZERO3
         self.mag_heading = 0.0
         self.baro_alt = 0.0
         self.flow_vel = (0.0, 0.0)
-        self.attitude_offset = _ZERO3
-        self.rate_offset = _ZERO3
+        self.attitude_offset = ZERO3
+        self.rate_offset = ZERO3
         self.new_gps = self.new_baro = self.new_mag = self.new_flow = False
 
     def copy(self) -> RawReadings:
@@ -84,15 +81,6 @@ class RawReadings:
         c.attitude_offset, c.rate_offset = self.attitude_offset, self.rate_offset
         c.new_gps, c.new_baro, c.new_mag, c.new_flow = self.new_gps, self.new_baro, self.new_mag, self.new_flow
         return c
-
-    @classmethod
-    def from_readings(cls, r: SensorReadings) -> RawReadings:
-        raw = cls.__new__(cls)
-        for k in ("gyro", "accel", "gps_pos", "gps_vel", "flow_vel", "attitude_offset", "rate_offset"):
-            setattr(raw, k, tuple(np.asarray(getattr(r, k), dtype=float).tolist()))
-        raw.mag_heading, raw.baro_alt = float(r.mag_heading), float(r.baro_alt)
-        raw.new_gps, raw.new_baro, raw.new_mag, raw.new_flow = r.new_gps, r.new_baro, r.new_mag, r.new_flow
-        return raw
 
     def write_to(self, r: SensorReadings) -> SensorReadings:
         """Fill ``r`` (new arrays, as a fresh sample would) and return it."""
@@ -106,7 +94,7 @@ class RawReadings:
 
 
 class _NoiseBank:
-    """Draws standard-normal noise in blocks (one RNG call per second, not per sample)."""
+    """Draws standard-normal noise in blocks (one RNG call per ``block`` samples, not per sample)."""
 
     def __init__(self, rng: np.random.Generator, width: int, block: int = 256) -> None:
         self.rng, self.width, self.block = rng, width, block
@@ -128,13 +116,9 @@ class SensorSuite:
     def __init__(self, physics_hz: float, seed: int, config: SensorConfig | None = None) -> None:
         self.cfg = config or SensorConfig()
         self.physics_hz = physics_hz
-        self._every = {
-            "gps": max(1, round(physics_hz / self.cfg.gps_hz)),
-            "baro": max(1, round(physics_hz / self.cfg.baro_hz)),
-            "mag": max(1, round(physics_hz / self.cfg.mag_hz)),
-            "flow": max(1, round(physics_hz / self.cfg.flow_hz)),
-        }
-        self._periods = (self._every["gps"], self._every["baro"], self._every["mag"], self._every["flow"])
+        # physics steps between two samples of GPS, barometer, magnetometer, flow
+        self._periods = tuple(max(1, round(physics_hz / hz))
+                              for hz in (self.cfg.gps_hz, self.cfg.baro_hz, self.cfg.mag_hz, self.cfg.flow_hz))
         self.reset(seed)
 
     def reset(self, seed: int) -> None:
@@ -154,18 +138,10 @@ class SensorSuite:
             self._stale = False
         return self._readings
 
-    @readings.setter
-    def readings(self, r: SensorReadings) -> None:
-        self._readings, self.raw, self._stale = r, RawReadings.from_readings(r), False
-
-    def sample(self, s: TrueState) -> SensorReadings:
-        pos, vel, acc, rates = (tuple(np.asarray(v, dtype=float).tolist()) for v in (s.pos, s.vel, s.acc, s.rates))
-        rot = tuple(np.asarray(s.rot, dtype=float).ravel().tolist())
-        self.sample_fast(pos, vel, acc, rot, rates, bool(s.on_ground))
-        return self.readings
-
-    def sample_fast(self, pos, vel, acc, rot, rates, on_ground: bool) -> RawReadings:
-        """:meth:`sample` on float tuples (``rot`` row-major 9-tuple); updates and returns ``raw``."""
+    def sample(self, pos: Vec3, vel: Vec3, acc: Vec3, rot: Mat9, rates: Vec3, on_ground: bool) -> RawReadings:
+        """One physics step's readings from the truth as floats (``QuadPhysics``' fields: NED ``pos``,
+        ``vel``, ``acc``, body->NED ``rot`` as a row-major 9-tuple, body ``rates``); updates and
+        returns ``raw``."""
         c, r = self.cfg, self.raw
         n0, n1, n2, n3, n4, n5 = self._imu.next()
         gs, acs = c.gyro_std, c.accel_std

@@ -5,10 +5,10 @@
     sim.autopilot.set_target(PositionTarget(pos=np.array([10.0, 0, -5])))
     sim.step(8)            # eight physics steps = 1/30 s
 
-``injection`` chooses where attacks act (DESIGN.md): ``"estimator"`` - the attacked
-sensors feed the one estimator that both the autopilot and the telemetry use;
-``"observation"`` - the autopilot flies on an estimator fed with clean sensors and only
-the telemetry estimate (``sim.estimate``) is spoofed.
+``injection`` chooses where attacks act (docs/design.md, "Where attacks act"):
+``"estimator"`` - the attacked sensors feed the one estimator that both the autopilot
+and the telemetry use; ``"observation"`` - the autopilot flies on an estimator fed with
+clean sensors and only the telemetry estimate (``sim.estimate``) is spoofed.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from simulator.airframe import Airframe, load_airframe
-from simulator.attacks import AttackSchedule, AttackState, RawAttack, apply_attack_fast
+from simulator.attacks import AttackSchedule, AttackState, RawAttack, apply_attack
 from simulator.autopilot import Autopilot, AutopilotParams, Mode
 from simulator.estimator import EstimatedState, Estimator, EstimatorConfig
 from simulator.physics import QuadPhysics, TrueState
@@ -38,8 +38,9 @@ class Simulation:
         self.injection = injection
         self.physics = QuadPhysics(self.airframe, self.dt, gui=gui)
         self.sensors = SensorSuite(physics_hz, seed, sensor_config)
-        self.estimator = Estimator(self.dt, estimator_config)
-        self._clean_estimator = Estimator(self.dt, estimator_config) if injection == "observation" else None
+        gps_hz = self.sensors.cfg.gps_hz
+        self.estimator = Estimator(self.dt, estimator_config, gps_hz)
+        self._clean_estimator = Estimator(self.dt, estimator_config, gps_hz) if injection == "observation" else None
         self.autopilot = Autopilot(self.airframe, physics_hz, params=autopilot_params)
         self.schedule = AttackSchedule()
         self.attack_state = AttackState()
@@ -148,7 +149,7 @@ class Simulation:
         attacked = sensors.raw
         last = n - 1
         for i in range(n):
-            clean = sensors.sample_fast(phys.pos, phys.vel, phys.acc, phys.rot, phys.rates, phys.on_ground)
+            clean = sensors.sample(phys.pos, phys.vel, phys.acc, phys.rot, phys.rates, phys.on_ground)
             attacked, raw_attack = clean, None
             if schedule.specs and (every_step or i == last or (on_gps and clean.new_gps)
                                    or (on_mag and clean.new_mag) or (on_flow and clean.new_flow)):
@@ -157,14 +158,12 @@ class Simulation:
                 else:
                     ta = t
                 if ta is not None:
-                    raw_attack = schedule.evaluate_fast(ta)
-                    if raw_attack is not None:
-                        attacked = apply_attack_fast(clean, raw_attack)
-            est.update_fast(attacked)
+                    raw_attack = schedule.evaluate(ta)
+                    attacked = apply_attack(clean, raw_attack)
+            est.update(attacked)
             if clean_est is not None:
-                clean_est.update_fast(clean)
-            w1, w2, w3, w4 = ap.update_fast(ctrl)
-            phys.step_fast(w1, w2, w3, w4)
+                clean_est.update(clean)
+            phys.step(ap.update(ctrl))
             t += dt
         self.time = t
         self.steps += n

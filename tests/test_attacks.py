@@ -6,11 +6,15 @@ import numpy as np
 import pytest
 from conftest import fly
 
+from armor_mav import observation
 from simulator import Simulation
 from simulator.attacks import (
     FAMILIES,
     MAGNITUDE_RANGE,
+    MAGNITUDE_UNIT,
     MAX_DURATION,
+    PATTERNS,
+    SENSORS,
     AttackSchedule,
     ScenarioError,
     load_scenario,
@@ -19,19 +23,23 @@ from simulator.attacks import (
 )
 
 
-def _times(spec, n=400):
-    return np.linspace(spec.start - 1.0, spec.end + 1.0, n)
+def test_the_simulator_and_the_observation_contract_list_the_same_sensors_in_the_same_order():
+    """The simulator may not import armor_mav, so each keeps its list; the attack mask of X_t and the
+    SITL's attack channel are laid out in this order on both sides."""
+    assert SENSORS == observation.SENSORS == ("gps", "gyro", "accel", "mag", "flow")
+    assert set(MAGNITUDE_RANGE) == set(MAGNITUDE_UNIT) == set(MAX_DURATION) == set(PATTERNS) == set(SENSORS)
+    assert sorted((s, p) for s, ps in PATTERNS.items() for p in ps) == sorted(FAMILIES.values())
 
 
 def test_gps_drift_ramps_then_holds_and_stops():
     s = make_attack("gps", magnitude=10.0, direction=(0, 2, 0), rate=2.0, start=5.0, duration=20.0)
     sch = AttackSchedule([s])
-    assert not sch.evaluate(4.99).any
+    assert not sch.evaluate(4.99).active
     assert np.allclose(sch.evaluate(7.0).gps_pos, [0, 4.0, 0])  # 2 m/s x 2 s along the unit direction
     assert np.allclose(sch.evaluate(7.0).gps_vel, [0, 2.0, 0])  # spoofed velocity is consistent
     assert np.allclose(sch.evaluate(20.0).gps_pos, [0, 10.0, 0])  # capped at the magnitude
     assert np.allclose(sch.evaluate(20.0).gps_vel, 0)
-    assert not sch.evaluate(25.0).any
+    assert not sch.evaluate(25.0).active
 
 
 def test_gps_stealthy_ramp_and_stair():

@@ -1,4 +1,5 @@
-"""The simulator's float fast path agrees with its public numpy API and skips nothing that matters."""
+"""The simulator's float loop agrees with readable numpy references (``reference_sim.py``) and skips
+nothing that matters."""
 
 import math
 import subprocess
@@ -7,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from reference_sim import apply_attack_numpy, attack_state, raw_attack, raw_readings, rotation_step, step_by_hand
 
 from simulator import Simulation
-from simulator.attacks import AttackSchedule, apply_attack, make_attack
+from simulator.attacks import FAMILIES, SENSORS, AttackSchedule, apply_attack, make_attack, sample_attack
 from simulator.autopilot import Mode, PositionTarget
 from simulator.rotations import (
     as_matrix,
@@ -19,8 +21,8 @@ from simulator.rotations import (
     mat9_from_euler,
     mat9_step,
     matrix_from_euler,
-    rotation_step,
 )
+from simulator.sensors import SensorReadings
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,6 +44,8 @@ ATTACKS = {
     "gps": dict(magnitude=6.0, direction=(1, 1, 0), rate=2.0, start=0.5, duration=20.0),
     "mag": dict(magnitude=40.0, start=0.3, duration=20.0, seed=4),
     "flow": dict(magnitude=0.4, start=0.2, duration=20.0, hold=0.3, seed=5),
+    "gyro": dict(magnitude=15.0, axis="pitch", frequency=0.7, start=0.4, duration=20.0),
+    "accel": dict(magnitude=0.8, axis="y", frequency=0.9, start=0.6, duration=20.0),
 }
 
 
@@ -53,30 +57,70 @@ def _attacked_sim(families=("gps", "mag", "flow"), seed=3):
     return sim
 
 
-def test_public_module_api_flies_the_same_trajectory_as_simulation_step():
-    """physics.step -> sensors.sample -> apply_attack -> estimator.update -> autopilot.update by hand
-    (numpy objects between modules) against Simulation.step (floats between modules)."""
-    fast, slow = _attacked_sim(), _attacked_sim()
+@pytest.mark.parametrize("families", [("gps", "mag", "flow"), ("gyro", "accel")])
+def test_modules_driven_by_hand_fly_the_same_trajectory_as_simulation_step(families):
+    """sensors.sample -> reference attack state and apply -> estimator.update -> autopilot.update ->
+    physics.step by hand (numpy objects between modules) against Simulation.step (floats throughout)."""
+    fast, slow = _attacked_sim(families), _attacked_sim(families)
     target = np.array([4.0, -3.0, -8.0])
     for i in range(3 * 240):
         if i % 8 == 0:
             for s in (fast, slow):
                 s.autopilot.set_target(PositionTarget(pos=target))
         fast.step(1)
-        truth = slow.physics.state
-        clean = slow.sensors.sample(truth)
-        attacked = apply_attack(clean, slow.schedule.evaluate(slow.time))
-        est = slow.estimator.update(attacked)
-        slow.physics.step(slow.autopilot.update(est))
-        slow.time += slow.dt
-    assert fast.attack_state.active == ("gps", "mag", "flow")
+        step_by_hand(slow)
+    assert fast.attack_state.active == families
     for a, b in ((fast.truth.pos, slow.truth.pos), (fast.truth.rot, slow.truth.rot),
                  (fast.estimate.pos, slow.estimate.pos), (fast.estimate.rates, slow.estimate.rates),
                  (fast.autopilot.rotor_cmd, slow.autopilot.rotor_cmd)):
         assert np.allclose(a, b, rtol=0, atol=1e-9), (a, b)
-    assert np.linalg.norm(fast.estimate.pos - fast.truth.pos) > 3.0  # the GPS spoof really acted
+    if "gps" in families:
+        assert np.linalg.norm(fast.estimate.pos - fast.truth.pos) > 3.0  # the GPS spoof really acted
+    else:  # the gyro spoof really acted: the reported pitch is off the true pitch by the bias
+        bias = fast.attack_state.gyro_att[1]
+        assert abs(bias) > 0.1
+        assert abs(fast.estimate.euler[1] - euler_from_matrix(fast.truth.rot)[1] - bias) < 0.4 * abs(bias)
     fast.close()
     slow.close()
+
+
+def _sampled_specs(n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    names = list(FAMILIES)
+    for _ in range(n):
+        picks = rng.choice(len(names), size=int(rng.integers(1, 3)), replace=False)
+        yield [sample_attack(names[i], rng, start_range=(0.0, 5.0)) for i in picks]
+
+
+def test_attack_schedule_matches_the_readable_reference():
+    """AttackSchedule.evaluate (precompiled, float tuples) against a spec-by-spec numpy evaluation."""
+    seen = set()
+    for specs in _sampled_specs(60):
+        sch = AttackSchedule(specs)
+        for t in np.linspace(0.0, max(s.end for s in specs) + 1.0, 97):
+            got, want = sch.evaluate(float(t)).to_state(), attack_state(specs, float(t))
+            assert got.active == want.active
+            seen.update(got.active)
+            for name in ("gps_pos", "gps_vel", "gyro_att", "gyro_rate", "accel", "mag", "flow", "elapsed",
+                         "remaining"):
+                assert np.allclose(getattr(got, name), getattr(want, name), rtol=0, atol=1e-12), (name, t)
+    assert seen == set(SENSORS)
+
+
+def test_apply_attack_matches_the_numpy_reference():
+    rng = np.random.default_rng(1)
+    for specs in _sampled_specs(40, seed=2):
+        clean = SensorReadings(gyro=rng.normal(size=3), accel=rng.normal(size=3), gps_pos=rng.normal(size=3),
+                               gps_vel=rng.normal(size=3), mag_heading=float(rng.normal()),
+                               baro_alt=float(rng.normal()), flow_vel=rng.normal(size=2), new_gps=True)
+        st = attack_state(specs, specs[0].start + 0.5)
+        got = apply_attack(raw_readings(clean), raw_attack(st)).write_to(SensorReadings())
+        want = apply_attack_numpy(clean, st)
+        for name in ("gyro", "accel", "gps_pos", "gps_vel", "mag_heading", "baro_alt", "flow_vel",
+                     "attitude_offset", "rate_offset", "new_gps", "new_mag"):
+            assert np.array_equal(getattr(got, name), getattr(want, name)), name
+    quiet = raw_readings(clean)
+    assert apply_attack(quiet, raw_attack(attack_state(specs, -1.0))) is quiet  # nothing active: untouched
 
 
 @pytest.mark.parametrize("family", ["gps", "mag", "flow"])

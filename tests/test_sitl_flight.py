@@ -9,7 +9,7 @@ import pytest
 from pymavlink import mavutil
 from sitl_support import Sitl, command, drain, wait_for
 
-from simulator.sitl.server import DEFAULT_HOME
+from simulator.sitl import DEFAULT_HOME
 
 M = mavutil.mavlink
 NAN = float("nan")

@@ -18,7 +18,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.failure import FailureType, FailureUnit  # noqa: E402
 from sitl_support import Sitl  # noqa: E402
 
-from simulator.sitl.server import DEFAULT_HOME  # noqa: E402
+from simulator.sitl import DEFAULT_HOME  # noqa: E402
 
 SPEED = "4"
 

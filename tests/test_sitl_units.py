@@ -17,16 +17,16 @@ from simulator.rotations import matrix_from_euler
 from simulator.sitl import px4_modes
 from simulator.sitl.attack_control import AttackAnnouncer, spec_from_params
 from simulator.sitl.geo import GeoOrigin, parse_home
-from simulator.sitl.link import parse_link
 from simulator.sitl.params import BY_NAME, INT32, REAL32, ParamTable, decode_value, encode_value
 from simulator.sitl.setpoints import SetpointError, attitude_target, position_target_local
+from simulator.sitl.transport import parse_link
 from simulator.sitl.truth import attack_array, decode_attack_array
 
 NAN = float("nan")
 
 
 def test_px4_custom_modes_match_the_reference_table():
-    # values from PX4's px4_custom_mode.h as listed in notes/mavlink-px4.md
+    # values from PX4's px4_custom_mode.h
     assert px4_modes.custom_mode(Mode.HOLD) == 50593792
     assert px4_modes.custom_mode(Mode.TAKEOFF) == 33816576
     assert px4_modes.custom_mode(Mode.LAND) == 100925440
@@ -165,7 +165,7 @@ def test_announcer_reports_each_start_and_end_once():
 def test_fast_framing_is_byte_identical_to_pymavlink():
     from pymavlink.dialects.v20 import common as mavlink
 
-    from simulator.sitl.link import frame_crc, pack_template
+    from simulator.sitl.transport import frame_crc, pack_template
 
     ref = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     msgs = [mavlink.MAVLink_attitude_message(1234, 0.1, -0.2, 3.0, 0.0, 0.0, 0.0),
@@ -181,3 +181,58 @@ def test_fast_framing_is_byte_identical_to_pymavlink():
         frame[-2:] = bytes((crc & 0xFF, crc >> 8))
         assert bytes(frame) == want
         assert ref.decode(bytearray(frame)).get_type() == m.get_type()
+
+
+def test_failure_units_are_px4s_numbers():
+    from simulator.sitl.attack_control import FAILURE_UNITS, failure_supported
+
+    assert FAILURE_UNITS == {0: "gyro", 1: "accel", 2: "mag", 4: "gps", 5: "flow"}  # MAVLink FAILURE_UNIT values
+    assert failure_supported(4, 4) and failure_supported(0, 0) and failure_supported(5, 1)
+    assert not failure_supported(3, 4)  # baro
+    assert not failure_supported(4, 3)  # GARBAGE
+
+
+def test_attack_control_keeps_seeds_and_atk_enable_in_step():
+    from simulator.sitl.attack_control import AttackControl
+
+    clock = {"t": 2.0}
+    sim = SimpleNamespace(schedule=AttackSchedule(), attack_time=lambda: clock["t"])
+    params = ParamTable()
+    ctl = AttackControl(sim, params, seed=3)
+    assert ctl.seed == 3001
+    spec = ctl.inject_failure(4, 4)  # GPS, WRONG
+    assert (spec.sensor, spec.pattern, spec.start) == ("gps", "drift", 2.0) and ctl.seed == 3002
+    assert [(e.kind, e.text) for e in ctl.events()] == [("start", "ATTACK START gps drift 10 m 60s")]
+    assert ctl.inject_failure(4, 0) is None  # OK ends it
+    assert [(e.kind, e.ended_param_attack) for e in ctl.events()] == [("end", False)]
+    params.set("ATK_SENSOR", 3)
+    params.set("ATK_MAG", 20.0)
+    params.set("ATK_DUR", 1.0)
+    params.set("ATK_ENABLE", 1)
+    assert ctl.set_enable(1) is None and ctl.param_attack.sensor == "mag" and ctl.seed == 3003
+    assert [e.kind for e in ctl.events()] == ["start"]
+    clock["t"] = 3.5  # the one-second attack is over
+    events = ctl.events()
+    assert [(e.kind, e.ended_param_attack) for e in events] == [("end", True)]
+    assert events[0].text == "ATTACK END mag random"
+    assert params["ATK_ENABLE"] == 0 and ctl.param_attack is None
+    params.set("ATK_MAG", 1000.0)
+    assert "refused" in ctl.set_enable(1) and ctl.param_attack is None
+
+
+def test_message_builders_cover_every_message_and_only_read_the_state():
+    from simulator.sitl import SitlConfig
+    from simulator.sitl.messages import BUILT, MESSAGE_NAMES, MessageBuilders
+    from simulator.sitl.state import build_state
+
+    state = build_state(SitlConfig(seed=2))
+    try:
+        builders = MessageBuilders(state)
+        assert set(builders.builders) == set(BUILT) == set(MESSAGE_NAMES.values())
+        before = (state.sim.steps, dict(state.params.values), state.armed_time, state.attacks.seed)
+        for name in BUILT:
+            msg = builders.builders[name]()
+            assert msg.get_type() == name and MESSAGE_NAMES[msg.get_msgId()] == name
+        assert (state.sim.steps, dict(state.params.values), state.armed_time, state.attacks.seed) == before
+    finally:
+        state.sim.close()

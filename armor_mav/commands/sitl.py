@@ -8,7 +8,8 @@ import argparse
 def register(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("sitl", help="run the simulator as a PX4-like SITL on MAVLink/UDP (127.0.0.1)",
                        description="Links: API/companion binds 14580 and sends to 127.0.0.1:14540; ground station "
-                                   "binds 18570 and sends to 127.0.0.1:14550. See simulator/sitl/README.md.")
+                                   "binds 18570 and sends to 127.0.0.1:14550. See simulator/sitl/README.md "
+                                   "and docs/design.md.")
     s.add_argument("--airframe", default="x500", help="airframe name or TOML path (default x500)")
     timing = s.add_mutually_exclusive_group()
     timing.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
@@ -22,7 +23,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--home", default=None, help="LAT,LON,ALT of the local origin (default 47.397742,8.545594,488.0)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--injection", choices=("estimator", "observation"), default="estimator",
-                   help="where attacks act (DESIGN.md); default estimator")
+                   help='where attacks act (docs/design.md, "Where attacks act"); default estimator')
     s.add_argument("--api-link", default="14580:14540", metavar="BIND:REMOTE",
                    help="companion/offboard link ports (default 14580:14540)")
     s.add_argument("--gcs-link", default="18570:14550", metavar="BIND:REMOTE",
@@ -41,9 +42,8 @@ def run(args: argparse.Namespace) -> int:
 
     import simulator.quiet_pybullet  # noqa: F401  (pybullet without its stderr banner)
     from armor_mav.cli import UserError
-    from simulator.sitl import DEFAULT_HOME, SitlConfig, SitlServer, parse_link
+    from simulator.sitl import DEFAULT_HOME, LinkSpec, SitlConfig, SitlServer, parse_link
     from simulator.sitl.geo import parse_home
-    from simulator.sitl.link import LinkSpec
     from simulator.sitl.server import stdout_log
 
     if args.duration is not None and not args.duration > 0:

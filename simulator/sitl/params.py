@@ -12,8 +12,10 @@ import math
 import struct
 from dataclasses import dataclass
 
-REAL32 = 9  # MAV_PARAM_TYPE_REAL32
-INT32 = 6  # MAV_PARAM_TYPE_INT32
+from pymavlink.dialects.v20 import common as mavlink
+
+REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
+INT32 = mavlink.MAV_PARAM_TYPE_INT32
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,7 @@ def decode_value(spec: ParamSpec, raw: float, sent_type: int) -> float:
 
 
 class ParamTable:
-    """Current values; :meth:`set` validates and reports why a value was refused."""
+    """Current values; :meth:`set` validates and reports why a value was refused, :meth:`message` reports one."""
 
     def __init__(self) -> None:
         self.values = {p.name: float(p.default) for p in PARAMS}
@@ -108,3 +110,13 @@ class ParamTable:
             return f"{name} {value:g} outside [{spec.lo:g}, {spec.hi:g}]"
         self.values[name] = float(value)
         return None
+
+    def put(self, name: str, value: float) -> None:
+        """Store a value the SITL itself decided (an attack that ended, a refused change undone): no checks."""
+        self.values[name] = float(value)
+
+    def message(self, name: str) -> mavlink.MAVLink_param_value_message:
+        """The PARAM_VALUE that reports ``name``'s current value."""
+        spec = BY_NAME[name]
+        return mavlink.MAVLink_param_value_message(name.encode(), encode_value(spec, self.values[name]), spec.kind,
+                                                   len(PARAMS), self.index(name))

@@ -6,20 +6,22 @@ PX4 packs ``main_mode`` into byte 2 and ``sub_mode`` into byte 3 of ``custom_mod
 
 from __future__ import annotations
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from simulator.autopilot import Mode
 
-# PX4 main modes
+# PX4 main modes (px4_custom_mode.h; not in the MAVLink dialect)
 MANUAL, ALTCTL, POSCTL, AUTO, ACRO, OFFBOARD, STABILIZED = 1, 2, 3, 4, 5, 6, 7
 # PX4 AUTO sub-modes
 AUTO_READY, AUTO_TAKEOFF, AUTO_LOITER, AUTO_MISSION, AUTO_RTL, AUTO_LAND = 1, 2, 3, 4, 5, 6
 
 # MAV_MODE_FLAG bits
-CUSTOM_MODE_ENABLED = 1
-AUTO_ENABLED = 4
-GUIDED_ENABLED = 8
-STABILIZE_ENABLED = 16
-MANUAL_INPUT_ENABLED = 64
-SAFETY_ARMED = 128
+CUSTOM_MODE_ENABLED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+AUTO_ENABLED = mavlink.MAV_MODE_FLAG_AUTO_ENABLED
+GUIDED_ENABLED = mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+STABILIZE_ENABLED = mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+MANUAL_INPUT_ENABLED = mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+SAFETY_ARMED = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 MODE_TO_PX4: dict[Mode, tuple[int, int]] = {
     Mode.HOLD: (AUTO, AUTO_LOITER),

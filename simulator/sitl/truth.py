@@ -17,6 +17,7 @@ from types import SimpleNamespace
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from simulator.airframe import GRAVITY
 from simulator.attacks import SENSORS, AttackState
 from simulator.physics import TrueState
 from simulator.rotations import quaternion_from_matrix
@@ -28,13 +29,14 @@ ATTACK_ARRAY_ID = 1
 ATTACK_ARRAY_FIELDS = (("active", 5), ("gps_pos", 3), ("gps_vel", 3), ("gyro_att", 3), ("gyro_rate", 3),
                        ("accel", 3), ("mag", 1), ("flow", 2), ("elapsed", 1), ("remaining", 1))
 ATTACK_ARRAY_LEN = sum(n for _, n in ATTACK_ARRAY_FIELDS)
+DEBUG_FLOAT_ARRAY_LEN = 58  # floats in DEBUG_FLOAT_ARRAY.data; the rest after ATTACK_ARRAY_LEN are 0
 
 
 def attack_array(st: AttackState) -> list[float]:
     vals = [1.0 if s in st.active else 0.0 for s in SENSORS]
     vals += list(st.gps_pos) + list(st.gps_vel) + list(st.gyro_att) + list(st.gyro_rate) + list(st.accel)
     vals += [float(st.mag)] + list(st.flow) + [float(st.elapsed), float(st.remaining)]
-    return [float(v) for v in vals] + [0.0] * (58 - ATTACK_ARRAY_LEN)
+    return [float(v) for v in vals] + [0.0] * (DEBUG_FLOAT_ARRAY_LEN - ATTACK_ARRAY_LEN)
 
 
 def decode_attack_array(data) -> SimpleNamespace:
@@ -56,24 +58,19 @@ def attack_state_message(time_usec: int, st: AttackState) -> mavlink.MAVLink_deb
 def truth_message(time_usec: int, s: TrueState, origin: GeoOrigin) -> mavlink.MAVLink_hil_state_quaternion_message:
     lat, lon, alt = origin.to_global(*s.pos)
     q = quaternion_from_matrix(s.rot)
-    acc_mg = s.rot.T @ (s.acc - np.array([0.0, 0.0, 9.81])) / 9.81 * 1000.0  # body specific force, mG
+    acc_mg = s.rot.T @ (s.acc - np.array([0.0, 0.0, GRAVITY])) / GRAVITY * 1000.0  # body specific force, mG
     speed = float(np.linalg.norm(s.vel) * 100)
     return mavlink.MAVLink_hil_state_quaternion_message(
         time_usec, [float(x) for x in q], float(s.rates[0]), float(s.rates[1]), float(s.rates[2]),
-        int(lat * 1e7), int(lon * 1e7), int(alt * 1000), *(_i16(v * 100) for v in s.vel),
-        _u16(speed), _u16(speed), *(_i16(a) for a in acc_mg))
+        int(lat * 1e7), int(lon * 1e7), int(alt * 1000), *(i16(v * 100) for v in s.vel),
+        u16(speed), u16(speed), *(i16(a) for a in acc_mg))
 
 
-def truth_from_message(m, origin: GeoOrigin) -> dict:
-    """Decode HIL_STATE_QUATERNION into local NED position (m), velocity (m/s) and quaternion."""
-    pos = origin.to_local(m.lat / 1e7, m.lon / 1e7, m.alt / 1000.0)
-    return {"pos": np.array(pos), "vel": np.array([m.vx, m.vy, m.vz]) / 100.0,
-            "q": np.array(m.attitude_quaternion, dtype=float)}
-
-
-def _i16(v: float) -> int:
+def i16(v: float) -> int:
+    """Rounded and clamped to int16."""
     return int(max(-32768, min(32767, round(v))))
 
 
-def _u16(v: float) -> int:
+def u16(v: float) -> int:
+    """Rounded and clamped to uint16."""
     return int(max(0, min(65535, round(v))))

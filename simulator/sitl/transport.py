@@ -1,20 +1,24 @@
-"""One MAVLink-over-UDP link on 127.0.0.1, as a PX4 SITL instance runs it.
+"""The SITL's MAVLink-over-UDP transport on 127.0.0.1: the links, the framing and the outbox.
 
-It binds ``bind_port``, sends to ``127.0.0.1:remote_port`` and also to whoever last sent to it
-(PX4 answers the address it last heard from). Each link has its own sequence numbers, its own
-stream intervals (SET_MESSAGE_INTERVAL applies per link) and its own parser.
+Each link binds ``bind_port``, sends to ``127.0.0.1:remote_port`` and also to whoever last sent to
+it (PX4 answers the address it last heard from). Each link has its own sequence numbers and its own
+parser. :class:`Outbox` is what the rest of the SITL sends through.
 """
 
 from __future__ import annotations
 
 import socket
 import struct
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
+SYSTEM_ID, COMPONENT_ID = 1, 1  # who the SITL is (PX4's defaults: MAV_SYS_ID 1, autopilot component 1)
 LOCALHOST = "127.0.0.1"
 PROFILES = ("onboard", "normal")
+STATUSTEXT_CHARS = 50  # the text field of one STATUSTEXT; longer texts go in chunks
 MAX_DATAGRAM = 1400  # bytes: under one Ethernet MTU, so any client's receive buffer holds a datagram
 _HEADER = struct.Struct("<BBBBBBBHB")
 try:  # the C CRC that pymavlink itself uses when it is installed
@@ -28,7 +32,7 @@ def _payload_only(mav, crc_extra, payload, force_mavlink1=False) -> bytes:
 
 
 def pack_template(msg: mavlink.MAVLink_message) -> bytes:
-    """MAVLink 2 frame from 1/1 with seq 0 and no CRC yet; :meth:`UdpLink.queue_frame` fills both.
+    """MAVLink 2 frame from SYSTEM_ID/COMPONENT_ID with seq 0 and no CRC yet; :meth:`UdpLink.queue_frame` fills both.
 
     pymavlink's generated ``pack`` serialises the fields and hands the payload to ``_pack``; we take
     the payload there and frame it ourselves (trailing zeros dropped, as MAVLink 2 requires).
@@ -36,7 +40,8 @@ def pack_template(msg: mavlink.MAVLink_message) -> bytes:
     msg._pack = _payload_only  # instance attribute: only this message object is affected
     payload = msg.pack(None).rstrip(b"\0") or b"\0"
     mid = msg.get_msgId()  # (not msg.id: STATUSTEXT has a field called id)
-    return _HEADER.pack(0xFD, len(payload), 0, 0, 0, 1, 1, mid & 0xFFFF, mid >> 16) + payload + b"\0\0"
+    return (_HEADER.pack(mavlink.PROTOCOL_MARKER_V2, len(payload), 0, 0, 0, SYSTEM_ID, COMPONENT_ID, mid & 0xFFFF,
+                         mid >> 16) + payload + b"\0\0")
 
 
 def frame_crc(frame: bytes | bytearray, crc_extra: int) -> int:
@@ -75,6 +80,8 @@ def parse_link(text: str, name: str, default_profile: str = "onboard") -> LinkSp
 
 
 class UdpLink:
+    """One link: its socket, sequence numbers, queued frames, parser and counters."""
+
     def __init__(self, spec: LinkSpec) -> None:
         self.spec = spec
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -89,7 +96,7 @@ class UdpLink:
         self.last_sender: tuple[str, int] | None = None
         self.seq = 0
         self._out: list[bytearray] = []
-        self.parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.parser.robust_parsing = True
         self.sent = 0
         self.received = 0
@@ -161,7 +168,7 @@ class UdpLink:
                 msgs, broken = [], True
             if broken:  # a datagram holds whole frames: never let a broken one swallow the next datagram
                 self.bad += 1
-                self.parser = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+                self.parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
                 self.parser.robust_parsing = True
             good = [m for m in msgs if m.get_type() != "BAD_DATA"]
             self.bad += len(msgs) - len(good)
@@ -174,3 +181,68 @@ class UdpLink:
     def close(self) -> None:
         self.flush()
         self.sock.close()
+
+
+class Outgoing(Protocol):
+    """What message handlers may send: to one link, to every link, a STATUSTEXT, an event-log line."""
+
+    def send(self, link: int, msg: mavlink.MAVLink_message) -> None: ...
+
+    def send_all(self, msg: mavlink.MAVLink_message) -> None: ...
+
+    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None: ...
+
+    def log(self, text: str) -> None: ...
+
+
+class Outbox:
+    """:class:`Outgoing` over the SITL's links; frames go out at the next :meth:`flush`.
+
+    ``sim_time`` stamps the event log (``log``) with simulated seconds.
+    """
+
+    def __init__(self, links: Sequence[UdpLink], sim_time: Callable[[], float],
+                 log: Callable[[str], None] | None = None) -> None:
+        self.links = list(links)
+        self._sim_time = sim_time
+        self._log = log
+        self._text_id = 0
+
+    def send(self, link: int, msg: mavlink.MAVLink_message) -> None:
+        self.links[link].send(msg)
+
+    def send_all(self, msg: mavlink.MAVLink_message) -> None:
+        packed = pack_template(msg)
+        for link in self.links:
+            link.queue_frame(packed, msg.crc_extra)
+
+    def log(self, text: str) -> None:
+        if self._log is not None:
+            self._log(f"[{self._sim_time():8.2f}s] {text}")
+
+    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        """STATUSTEXT on every link; longer texts are sent in chunks (MAVLink 2 id/chunk_seq)."""
+        self.log(text)
+        raw = text.encode("ascii", "replace")
+        n = STATUSTEXT_CHARS
+        chunks = [raw[i:i + n] for i in range(0, len(raw), n)] or [b""]
+        msg_id = 0
+        if len(chunks) > 1:
+            self._text_id = self._text_id % 65535 + 1
+            msg_id = self._text_id
+        for k, c in enumerate(chunks):
+            self.send_all(mavlink.MAVLink_statustext_message(severity, c, msg_id, k))
+
+    def forward(self, from_link: int, frame: bytes) -> None:
+        """Queue another system's frame, unchanged, on every link but the one it came in on."""
+        for j, other in enumerate(self.links):
+            if j != from_link:
+                other.queue_raw(frame)
+
+    def flush(self) -> None:
+        for link in self.links:
+            link.flush()
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()

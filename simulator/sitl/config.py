@@ -1,0 +1,48 @@
+"""What one ``armor-mav sitl`` run is asked to do: :class:`SitlConfig` and the default links and home."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from simulator.sitl.geo import GeoOrigin
+from simulator.sitl.transport import LinkSpec
+
+DEFAULT_HOME = GeoOrigin(47.397742, 8.545594, 488.0)  # PX4 SITL's default (Zurich)
+
+
+def default_links(truth_on_companion: bool = False) -> tuple[LinkSpec, ...]:
+    """PX4 SITL's two links: the companion / offboard API link and the ground-station link."""
+    return (LinkSpec(14580, 14540, "onboard", truth_on_companion, "api"),
+            LinkSpec(18570, 14550, "normal", True, "gcs"))
+
+
+@dataclass
+class SitlConfig:
+    airframe: str = "x500"
+    speed: float = 1.0
+    lockstep: bool = False
+    lockstep_period: float = 1.0 / 30.0  # s of simulated time granted per setpoint
+    lockstep_timeout: float = 0.5  # wall s without a setpoint before free-running at real time; 0 = never
+    scenario: str | None = None
+    home: GeoOrigin = DEFAULT_HOME
+    seed: int = 0
+    injection: str = "estimator"
+    links: tuple[LinkSpec, ...] = field(default_factory=default_links)
+    duration: float | None = None  # stop after this much simulated time
+    max_chunk_steps: int = 8
+    log: Callable[[str], None] | None = None
+
+    def validate(self) -> None:
+        """Raise ValueError, with a message for the command line, on a setting that cannot run."""
+        if self.speed <= 0 or self.speed != self.speed:
+            raise ValueError(f"--speed must be a positive number, got {self.speed}")
+        if self.lockstep and not 0.001 <= self.lockstep_period <= 1.0:
+            raise ValueError(f"--lockstep-period must be in [0.001, 1] s, got {self.lockstep_period}")
+        if self.lockstep_timeout < 0:
+            raise ValueError(f"--lockstep-timeout must be >= 0, got {self.lockstep_timeout}")
+        if not self.links:
+            raise ValueError("at least one link is needed")
+        ports = [s.bind_port for s in self.links]
+        if len(set(ports)) != len(ports):
+            raise ValueError(f"links bind the same port twice: {ports}")

@@ -1,0 +1,236 @@
+"""COMMAND_LONG and COMMAND_INT: what each emulated MAV_CMD does, and its COMMAND_ACK.
+
+Every command gets a COMMAND_ACK addressed to the sender; commands we do not emulate are
+answered UNSUPPORTED. A refusal the operator should see also goes out as a STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from simulator.autopilot import Mode
+from simulator.sitl import px4_modes
+from simulator.sitl.attack_control import describe, failure_supported
+from simulator.sitl.messages import MESSAGE_NAMES, MessageBuilders
+from simulator.sitl.param_effects import apply_param, set_autopilot_params
+from simulator.sitl.state import SitlState
+from simulator.sitl.transport import Outgoing
+
+M = mavlink
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED = (
+    M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED)
+FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4)
+RELATIVE_ALT_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+MIN_INTERVAL_US, MAX_INTERVAL_US = 1000, 1e8  # SET_MESSAGE_INTERVAL bounds
+MAX_REPOSITION = 10000.0  # m
+NOT_INTERVAL = ("HEARTBEAT", "AUTOPILOT_VERSION")  # messages whose interval cannot be set
+
+# A handler returns the result, or the result and what to send after the ACK.
+Result = int | tuple[int, Callable[[], None]]
+
+
+class Commands:
+    """The MAV_CMD handlers over the SITL's state; :meth:`run` executes one command from one link."""
+
+    def __init__(self, state: SitlState, builders: MessageBuilders, out: Outgoing) -> None:
+        self.state = state
+        self.sim = state.sim
+        self.builders = builders
+        self.out = out
+        self.link = 0  # the link the current command came from
+        self.table: dict[int, Callable[[list[float], int | None], Result]] = {
+            M.MAV_CMD_COMPONENT_ARM_DISARM: self.cmd_arm, M.MAV_CMD_NAV_TAKEOFF: self.cmd_takeoff,
+            M.MAV_CMD_NAV_LAND: self.cmd_land, M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self.cmd_rtl,
+            M.MAV_CMD_DO_SET_MODE: self.cmd_set_mode, M.MAV_CMD_REQUEST_MESSAGE: self.cmd_request_message,
+            M.MAV_CMD_SET_MESSAGE_INTERVAL: self.cmd_set_interval,
+            M.MAV_CMD_GET_MESSAGE_INTERVAL: self.cmd_get_interval,
+            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self.cmd_autopilot_capabilities,
+            M.MAV_CMD_GET_HOME_POSITION: self.cmd_get_home, M.MAV_CMD_INJECT_FAILURE: self.cmd_inject_failure,
+            M.MAV_CMD_DO_REPOSITION: self.cmd_reposition, M.MAV_CMD_DO_CHANGE_SPEED: self.cmd_change_speed,
+        }
+
+    def run(self, link: int, m, command: int, p: list[float], frame: int | None = None) -> None:
+        """Execute ``command`` with params ``p`` (``frame`` for COMMAND_INT), ACK it to ``m``'s sender."""
+        self.link = link
+        fn = self.table.get(command)
+        after = None
+        if fn is None:
+            result = UNSUPPORTED
+        else:
+            out = fn(p, frame)
+            result, after = out if isinstance(out, tuple) else (out, None)
+        self.out.send(link, M.MAVLink_command_ack_message(command, result, 0 if result else 100, 0,
+                                                          m.get_srcSystem(), m.get_srcComponent()))
+        if after is not None:
+            after()
+
+    def _reply(self, msg) -> Callable[[], None]:
+        link = self.link
+        return lambda: self.out.send(link, msg)
+
+    def _refuse(self, text: str, result: int = TEMP_REJECTED) -> int:
+        self.out.statustext(text, M.MAV_SEVERITY_CRITICAL)
+        return result
+
+    def _home_amsl(self) -> float:
+        return self.state.origin.alt - self.sim.autopilot.home[2]
+
+    # ------------------------------------------------------------------ flight
+    def cmd_arm(self, p, frame) -> int:
+        ap = self.sim.autopilot
+        if p[0] == 1:
+            ok, why = ap.arm(self.sim.control_estimate)
+        elif p[0] == 0:
+            ok, why = ap.disarm(force=p[1] == FORCE_MAGIC)
+        else:
+            return self._refuse(f"Arming: param1 {p[0]:g} is neither 0 nor 1", DENIED)
+        return ACCEPTED if ok else self._refuse(f"Arming denied: {why}")
+
+    def cmd_takeoff(self, p, frame) -> int:
+        ap, est = self.sim.autopilot, self.sim.control_estimate
+        if not ap.armed:
+            return self._refuse("Takeoff denied: disarmed")
+        alt = p[6]
+        if frame is not None and frame in RELATIVE_ALT_FRAMES:
+            rel = alt
+        else:
+            rel = alt - self._home_amsl() if math.isfinite(alt) else None
+        if rel is None:
+            ok, why = ap.set_mode(Mode.TAKEOFF, est)
+        else:
+            if not 0.5 <= rel <= 500.0:
+                return self._refuse(f"Takeoff denied: {rel:.1f} m above home is outside [0.5, 500]", DENIED)
+            saved = ap.params
+            set_autopilot_params(ap, takeoff_alt=float(rel))
+            ok, why = ap.set_mode(Mode.TAKEOFF, est)
+            ap.params = saved
+        return ACCEPTED if ok else self._refuse(why)
+
+    def cmd_land(self, p, frame) -> int:
+        ok, why = self.sim.autopilot.set_mode(Mode.LAND, self.sim.control_estimate)
+        return ACCEPTED if ok else self._refuse(why)
+
+    def cmd_rtl(self, p, frame) -> int:
+        if not self.sim.autopilot.armed:
+            return self._refuse("RTL denied: disarmed")
+        ok, why = self.sim.autopilot.set_mode(Mode.RTL, self.sim.control_estimate)
+        return ACCEPTED if ok else self._refuse(why)
+
+    def cmd_reposition(self, p, frame) -> int:
+        """DO_REPOSITION (QGC/MAVSDK goto): Hold at lat (p5), lon (p6), alt AMSL (p7); NaN keeps that coordinate."""
+        ap, est, origin = self.sim.autopilot, self.sim.control_estimate, self.state.origin
+        if not ap.armed or ap.landed:
+            return self._refuse("Reposition denied: not flying")
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame is not None:  # COMMAND_INT carries degE7 integers
+            lat, lon = lat / 1e7, lon / 1e7
+            if frame in RELATIVE_ALT_FRAMES and math.isfinite(alt):
+                alt += self._home_amsl()  # relative to home -> AMSL
+        here = origin.to_global(*est.pos)
+        lat, lon, alt = (v if math.isfinite(v) else h for v, h in zip((lat, lon, alt), here, strict=True))
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            return DENIED
+        target = origin.to_local(lat, lon, alt)
+        if math.dist(target[:2], est.pos[:2]) > MAX_REPOSITION:
+            return self._refuse("Reposition denied: more than 10 km away", DENIED)
+        ok, why = ap.set_mode(Mode.HOLD, est)
+        ap.hold_pos = np.array(target, dtype=float)
+        return ACCEPTED if ok else self._refuse(why)
+
+    def cmd_change_speed(self, p, frame) -> int:
+        """DO_CHANGE_SPEED: p2 horizontal speed (m/s), as MPC_XY_CRUISE; -1 keeps it."""
+        speed = p[1]
+        if speed == -1:
+            return ACCEPTED
+        why = apply_param(self.state, "MPC_XY_CRUISE", speed) if math.isfinite(speed) else "speed must be finite"
+        if why is None:
+            self.out.send_all(self.state.params.message("MPC_XY_CRUISE"))
+            return ACCEPTED
+        return self._refuse(f"Change speed denied: {why}", DENIED)
+
+    def cmd_set_mode(self, p, frame) -> int:
+        if not math.isfinite(p[0]) or not int(p[0]) & px4_modes.CUSTOM_MODE_ENABLED:
+            return self._refuse("Set mode: only PX4 custom modes are supported", DENIED)
+        main = int(p[1]) if math.isfinite(p[1]) else -1
+        sub = int(p[2]) if math.isfinite(p[2]) else 0
+        return self.switch_mode(main, sub)
+
+    def switch_mode(self, main: int, sub: int) -> int:
+        """To PX4 mode (main, sub), from DO_SET_MODE or the legacy SET_MODE message."""
+        mode = px4_modes.mode_from_px4(main, sub)
+        name = px4_modes.px4_name(main, sub)
+        if mode is None:
+            return self._refuse(f"Switching to {name} is currently not available")
+        ap = self.sim.autopilot
+        if mode in (Mode.TAKEOFF, Mode.RTL) and not ap.armed:
+            return self._refuse(f"Switching to {name} is currently not available (disarmed)")
+        ok, why = ap.set_mode(mode, self.sim.control_estimate)
+        return ACCEPTED if ok else self._refuse(why)
+
+    # ------------------------------------------------------------------ messages and streams
+    @staticmethod
+    def _message_name(value: float) -> str | None:
+        if not math.isfinite(value):
+            return None
+        return MESSAGE_NAMES.get(int(value))
+
+    def cmd_request_message(self, p, frame) -> Result:
+        name = self._message_name(p[0])
+        if name is None:
+            return UNSUPPORTED
+        if not self.state.streams.allowed(self.link, name):
+            return DENIED
+        return ACCEPTED, self._reply(self.builders.builders[name]())
+
+    def cmd_autopilot_capabilities(self, p, frame) -> Result:
+        return ACCEPTED, self._reply(self.builders.autopilot_version())
+
+    def cmd_get_home(self, p, frame) -> Result:
+        return ACCEPTED, self._reply(self.builders.home_position())
+
+    def cmd_set_interval(self, p, frame) -> int:
+        name = self._message_name(p[0])
+        if name is None or name in NOT_INTERVAL:
+            return UNSUPPORTED if name is None else DENIED
+        us = p[1]
+        if not math.isfinite(us):
+            return DENIED
+        streams = self.state.streams
+        if not streams.allowed(self.link, name):
+            return DENIED
+        now = self.sim.time
+        if us == -1:
+            streams.set_interval(self.link, name, None, now)
+        elif us == 0:
+            streams.set_interval(self.link, name, streams.default_interval(self.link, name), now)
+        elif MIN_INTERVAL_US <= us <= MAX_INTERVAL_US:
+            streams.set_interval(self.link, name, us * 1e-6, now)
+        else:
+            return DENIED
+        return ACCEPTED
+
+    def cmd_get_interval(self, p, frame) -> Result:
+        name = self._message_name(p[0])
+        if name is None:
+            return UNSUPPORTED
+        interval = self.state.streams.interval(self.link, name)
+        us = -1 if interval is None else int(interval * 1e6)
+        return ACCEPTED, self._reply(M.MAVLink_message_interval_message(int(p[0]), us))
+
+    # ------------------------------------------------------------------ attacks
+    def cmd_inject_failure(self, p, frame) -> int:
+        if self.state.params["SYS_FAILURE_EN"] != 1:
+            return self._refuse("Failure injection disabled (set SYS_FAILURE_EN to 1)", DENIED)
+        if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+            return DENIED
+        unit, ftype = int(p[0]), int(p[1])
+        if not failure_supported(unit, ftype):
+            return UNSUPPORTED
+        spec = self.state.attacks.inject_failure(unit, ftype)
+        if spec is not None:
+            self.out.log(f"failure injection: {describe(spec)}")
+        return ACCEPTED
