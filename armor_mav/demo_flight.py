@@ -1,19 +1,16 @@
 """The GPS-spoofing demonstration: ARMOR and the plain PID flying the same attacked mission.
 
 For each controller: start ``armor-mav sitl`` (lockstep, the GPS scenario, ground truth on the
-companion link) on free loopback ports, fly it with ``armor-mav connect`` (take off, fly to the
-goal, stop after a fixed time in control), then read the flight log back. Both runs use the
-same seed and scenario, so the only difference is the controller. By default the SITL spoofs what
-the companion reads (``--injection observation``, the setting ARMOR is trained in, the paper's);
-``estimator`` spoofs the autopilot's own estimator as well, as a real GPS spoofer would. Everything a user would run
-by hand, as subprocesses over real UDP; the logs and a replay PNG stay in ``out_dir``.
+companion link), fly it with ``armor-mav connect`` (take off, fly to the goal, stop after a fixed
+time in control), both through :mod:`armor_mav.launcher`, then read the flight log back. Both runs
+use the same seed and scenario, so the only difference is the controller. By default the SITL
+spoofs what the companion reads (``--injection observation``, the setting ARMOR is trained in);
+``estimator`` spoofs the autopilot's own estimator as well, as a real GPS spoofer would. Everything
+a user would run by hand, as subprocesses over real UDP; the logs and a replay PNG stay in ``out_dir``.
 """
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from armor_mav import replay
-from armor_mav.ports import free_udp_ports
+from armor_mav.launcher import SitlProcess, run_connect
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "simulator" / "scenarios" / "gps_drift.toml"
@@ -39,41 +36,21 @@ class DemoResult:
     alerts: list[str]
 
 
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "armor_mav.cli", *args]
+def fly_demo_flight(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), takeoff: float = 5.0,
+                    fly_for: float = 35.0, scenario: Path = SCENARIO, seed: int = 1, weights_dir: str | None = None,
+                    quiet: bool = True, timeout: float = 300.0, injection: str = "observation") -> DemoResult:
+    """One SITL + connect flight of ``controller`` through ``scenario``; returns what the flight log says.
 
-
-def fly_one(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), takeoff: float = 5.0, fly_for: float = 35.0,
-            scenario: Path = SCENARIO, seed: int = 1, weights_dir: str | None = None, quiet: bool = True,
-            timeout: float = 300.0, injection: str = "observation") -> DemoResult:
-    """One SITL + connect flight; returns what the flight log says."""
-    bind, remote = free_udp_ports(2)
-    log_dir = out_dir / controller
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    sitl = subprocess.Popen(_cli("sitl", "--lockstep", "--scenario", str(scenario), "--seed", str(seed),
-                                 "--injection", injection, "--truth-on-companion", "--api-link", f"{bind}:{remote}",
-                                 "--gcs-link", "off", "--quiet"), cwd=REPO, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    try:
-        args = ["connect", f"udpin:127.0.0.1:{remote}", "--controller", controller, "--takeoff", str(takeoff),
-                "--goal", ",".join(f"{v:g}" for v in goal), "--fly-for", str(fly_for), "--log-dir", str(log_dir)]
-        if weights_dir:
-            args += ["--weights-dir", weights_dir]
-        if quiet:
-            args.append("--quiet")
-        p = subprocess.run(_cli(*args), cwd=REPO, env=env, timeout=timeout,
-                           stdout=subprocess.DEVNULL, stderr=None if not quiet else subprocess.PIPE, text=True)
-    finally:
-        sitl.terminate()
-        try:
-            sitl.wait(10)
-        except subprocess.TimeoutExpired:
-            sitl.kill()
-    logs = sorted(log_dir.glob("*.mcap"), key=lambda f: f.stat().st_mtime)
-    if not logs:
-        err = (p.stderr or "").strip().splitlines()
-        raise RuntimeError(f"{controller} flight left no log ({err[-1] if err else 'no output'})")
-    fl = replay.load(logs[-1])
+    The SITL keeps its default lockstep timeout: it free-runs on the ground while ``connect`` starts,
+    as when a user starts both by hand, and the demo's timing (the attack ends as the flight does) is
+    set for that; with ``lockstep_timeout=0`` the flight runs on past the attack's end.
+    """
+    with SitlProcess(lockstep=True, scenario=scenario, seed=seed, injection=injection, truth_on_companion=True,
+                     quiet=True) as sitl:
+        run = run_connect(sitl, controller, goal=goal, takeoff=takeoff, fly_for=fly_for,
+                          log_dir=Path(out_dir) / controller, weights_dir=weights_dir, quiet=quiet, timeout_s=timeout)
+    log = run.flight_log()
+    fl = replay.load(log)
     s = replay.summarize(fl)
     goal_v = np.asarray(goal, dtype=float)
     worst = at_end = float("nan")
@@ -84,7 +61,7 @@ def fly_one(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), takeoff: flo
         if inside.any():
             err = np.linalg.norm(fl.truth_pos[inside] - goal_v, axis=1)
             worst, at_end = float(np.max(err)), float(err[-1])
-    return DemoResult(controller, logs[-1], p.returncode, s, float(s.get("final_error_true_m", float("nan"))),
+    return DemoResult(controller, log, run.returncode, s, float(s.get("final_error_true_m", float("nan"))),
                       worst, at_end, s["alerts"])
 
 
@@ -99,7 +76,8 @@ def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), we
         t0 = time.monotonic()
         printer(f"flying {name} through {Path(scenario).name} (SITL lockstep, {injection} injection, "
                 f"{fly_for:g} s in control) ...")
-        r = fly_one(name, out, fly_for=fly_for, scenario=Path(scenario), weights_dir=weights_dir, injection=injection)
+        r = fly_demo_flight(name, out, fly_for=fly_for, scenario=Path(scenario), weights_dir=weights_dir,
+                            injection=injection)
         png = replay.plot(replay.load(r.log), out / f"{name}.png")
         printer(f"  done in {time.monotonic() - t0:.0f} s: log {r.log}, plot {png}")
         results.append(r)
@@ -117,25 +95,3 @@ def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), we
         printer(f"attack announced by the SITL: {a[0]['text']} (from {a[0]['start']:.1f} s, {end}; "
                 "times on the autopilot clock)")
     return results
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m armor_mav.demo_flight [--out DIR]``: the comparison on its own."""
-    import argparse
-
-    ap = argparse.ArgumentParser(description="ARMOR vs pid through the GPS-spoofing scenario (SITL + connect)")
-    ap.add_argument("--out", default="logs/demo", help="where the flight logs and PNGs go")
-    ap.add_argument("--weights-dir", help="learned controllers' weights (default: the package's)")
-    ap.add_argument("--fly-for", type=float, default=35.0, help="seconds in control per flight")
-    ap.add_argument("--controllers", default="armor,pid", help="comma-separated, first one is the main")
-    ap.add_argument("--injection", choices=("observation", "estimator"), default="observation",
-                    help="where the SITL applies the spoof (see armor-mav sitl --help)")
-    ap.add_argument("--scenario", default=str(SCENARIO), help="attack scenario TOML (times relative to arming)")
-    a = ap.parse_args(argv)
-    run_demo(a.out, tuple(c for c in a.controllers.split(",") if c), a.weights_dir, a.fly_for,
-             injection=a.injection, scenario=a.scenario)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

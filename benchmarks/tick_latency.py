@@ -1,7 +1,7 @@
 """Tick latency of ``armor-mav connect``: telemetry received -> setpoint sent, and CPU use.
 
 Flies the real ``armor-mav sitl`` (a subprocess, real time) with the daemon running in this
-process, pinned to one core, torch on one thread, the controller keeping its 200-step history.
+process, pinned to one core, torch on one thread, the controller keeping its full history.
 Latency is measured inside the daemon from the moment the datagram that completes a tick
 (LOCAL_POSITION_NED + ATTITUDE of one instant) is read off the socket to the return of the
 ``sendto`` that carries the setpoint. References measured in the same run:
@@ -19,13 +19,13 @@ import argparse
 import asyncio
 import os
 import resource
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 from tqdm import tqdm
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,6 +34,7 @@ sys.path.insert(0, str(REPO))
 from armor_mav.daemon.controller import fast_act, load  # noqa: E402
 from armor_mav.daemon.link import Link, parse_url  # noqa: E402
 from armor_mav.daemon.service import ACTIVE, Daemon, DaemonConfig, realtime_priority  # noqa: E402
+from armor_mav.launcher import SitlProcess  # noqa: E402
 from armor_mav.observation import CONTROL_HZ, HISTORY_LEN  # noqa: E402
 
 RECEIVER = """
@@ -50,14 +51,11 @@ def pct(x) -> tuple[float, float]:
     return float(np.percentile(a, 50)), float(np.percentile(a, 99))
 
 
-def free_ports(n: int) -> list[int]:
-    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
+# SET_POSITION_TARGET_LOCAL_NED carrying a position only (velocity, acceleration and yaw rate ignored)
+POSITION_ONLY = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+                 | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                 | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                 | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
 def pin(core: int) -> str:
@@ -76,8 +74,8 @@ def ref_send(n: int) -> list[float]:
     out = []
     for i in tqdm(range(n), desc="reference: encode+send", leave=False):
         t = time.perf_counter()
-        link.send(link.mav.set_position_target_local_ned_encode(i, 1, 1, 1, 2552, 1.0, 2.0, -3.0,
-                                                                0, 0, 0, 0, 0, 0, 0.0, 0))
+        link.send(link.mav.set_position_target_local_ned_encode(i, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY,
+                                                                1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0.0, 0))
         out.append((time.perf_counter() - t) * 1e6)
         time.sleep(1.0 / CONTROL_HZ)
     link.close()
@@ -103,17 +101,11 @@ def ref_act(ctrl, n: int) -> list[float]:
     return out
 
 
-def fly(ctrl, name: str, seconds: float, log_dir: Path) -> dict:
-    bind, remote = free_ports(2)
-    sitl = subprocess.Popen([sys.executable, "-m", "armor_mav.cli", "sitl", "--api-link", f"{bind}:{remote}",
-                             "--gcs-link", "off", "--quiet"], cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, preexec_fn=lambda: _pin_child(1))
-    cfg = DaemonConfig(url=parse_url(f"udpin:127.0.0.1:{remote}"), controller=name, waypoints=[(15.0, 5.0, -5.0)],
-                       takeoff_alt=3.0, log_dir=log_dir, verbose=False)
-    d = Daemon(cfg, ctrl)
+def fly_daemon_against_sitl(ctrl, name: str, seconds: float, log_dir: Path) -> dict:
+    """The in-process daemon flying a real-time ``armor-mav sitl`` (on core 1); latencies of the measured ticks."""
     usage: dict = {}
 
-    async def measure() -> None:
+    async def measure(d: Daemon) -> None:
         while d.phase != ACTIVE and d.stop_request is None:
             await asyncio.sleep(0.02)
         r0, w0, n0 = resource.getrusage(resource.RUSAGE_SELF), time.monotonic(), d.ticks
@@ -126,28 +118,29 @@ def fly(ctrl, name: str, seconds: float, log_dir: Path) -> dict:
                      ticks=d.ticks - n0, first_tick=n0)
         d.request_stop(0, "benchmark done")
 
-    async def main() -> int:
-        task = asyncio.create_task(measure())
+    async def run_daemon_measuring(d: Daemon) -> int:
+        task = asyncio.create_task(measure(d))
         code = await d.run()
         task.cancel()
         return code
 
-    try:
-        code = asyncio.run(main())
-    finally:
-        sitl.terminate()
-        sitl.wait(10)
+    with SitlProcess(quiet=True, cwd=REPO) as sitl:
+        _pin_child(sitl.pid, 1)
+        cfg = DaemonConfig(url=parse_url(sitl.connect_url), controller=name, waypoints=[(15.0, 5.0, -5.0)],
+                           takeoff_alt=3.0, log_dir=log_dir, verbose=False)
+        d = Daemon(cfg, ctrl)
+        code = asyncio.run(run_daemon_measuring(d))
     if code != 0:
         raise SystemExit(f"flight failed: {d.summary}")
     sl = slice(usage["first_tick"], usage["first_tick"] + usage["ticks"])
     return {"latency": d.latencies_us[sl], "compute": d.compute_us[sl], **usage}
 
 
-def _pin_child(core: int) -> None:
+def _pin_child(pid: int, core: int) -> None:
     try:
         if os.cpu_count() and os.cpu_count() > 1:
-            os.sched_setaffinity(0, {core})
-    except OSError:
+            os.sched_setaffinity(pid, {core})
+    except (AttributeError, OSError):
         pass
 
 
@@ -166,7 +159,7 @@ def main() -> None:
     n_ref = int(min(args.seconds, 10) * CONTROL_HZ)
     send = ref_send(n_ref)
     act = ref_act(ctrl, n_ref)
-    f = fly(ctrl, args.controller, args.seconds, Path(args.log_dir))
+    f = fly_daemon_against_sitl(ctrl, args.controller, args.seconds, Path(args.log_dir))
     s50, s99 = pct(send)
     a50, a99 = pct(act)
     t50, t99 = pct(f["latency"])

@@ -11,8 +11,8 @@ def sim():
     s.close()
 
 
-def fly(sim: Simulation, seconds: float, target=None, record=None) -> None:
-    """Advance the simulation, refreshing an offboard position target at 30 Hz."""
+def fly_sim_offboard(sim: Simulation, seconds: float, target=None, record=None) -> None:
+    """Advance the in-process simulation ``seconds``, refreshing an offboard position target at 30 Hz."""
     from simulator.autopilot import PositionTarget
 
     for i in range(int(round(seconds * 240))):

@@ -1,44 +1,32 @@
-"""Helpers for the SITL tests: start ``armor-mav sitl`` as a real subprocess on free ports."""
+"""Helpers for the SITL tests: ``armor-mav sitl`` as a real subprocess on free ports (:mod:`armor_mav.launcher`)."""
 
 from __future__ import annotations
 
-import os
-import signal
 import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 from pymavlink import mavutil
 
+from armor_mav.launcher import SitlProcess
 from armor_mav.ports import free_udp_ports  # noqa: F401  (re-exported for the tests)
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-class Sitl:
-    """A running ``armor-mav sitl``: api link ``api_bind -> api_remote``, gcs link ``gcs_bind -> gcs_remote``."""
+class Sitl(SitlProcess):
+    """A running ``armor-mav sitl ARGS``: api link ``api_bind -> api_remote``, gcs link ``gcs_bind -> gcs_remote``.
+
+    Started (and ready) on construction; everything it prints goes to ``log_path``, which stays after :meth:`stop`.
+    """
 
     def __init__(self, log_path: Path, *args: str) -> None:
-        self.api_bind, self.api_remote, self.gcs_bind, self.gcs_remote = free_udp_ports(4)
+        super().__init__(gcs_link=True, extra_args=args, output=log_path, cwd=REPO)
         self.log_path = log_path
-        cmd = [sys.executable, "-m", "armor_mav.cli", "sitl", "--api-link", f"{self.api_bind}:{self.api_remote}",
-               "--gcs-link", f"{self.gcs_bind}:{self.gcs_remote}", *args]
-        self._log = open(log_path, "w")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, cwd=REPO,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        deadline = time.monotonic() + 30
-        while "armor-mav sitl ready" not in self.log():
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"sitl exited with {self.proc.returncode}:\n{self.log()}")
-            if time.monotonic() > deadline:
-                self.stop()
-                raise RuntimeError(f"sitl did not start:\n{self.log()}")
-            time.sleep(0.05)
+        self.start()
 
     def log(self) -> str:
-        return self.log_path.read_text()
+        return self.output()
 
     def connect(self, which: str = "api", source_system: int = 245, source_component: int = 190):
         """A pymavlink client listening where the SITL sends (like MAVSDK's udpin)."""
@@ -49,17 +37,6 @@ class Sitl:
         if c.wait_heartbeat(timeout=10) is None:
             raise RuntimeError("no heartbeat from the sitl")
         return c
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self._log.close()
-        return self.proc.returncode
 
 
 def drain(c, max_s: float = 1.0) -> None:

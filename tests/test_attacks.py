@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import fly
+from conftest import fly_sim_offboard
 
 from armor_mav import observation
 from simulator import Simulation
@@ -113,8 +113,8 @@ def test_attacks_reach_the_sensor_readings_not_the_truth(family):
     clean.reset(airborne_alt=5.0)
     atk = Simulation("x500", seed=9, injection="observation")
     atk.reset(airborne_alt=5.0, schedule=AttackSchedule([spec]))
-    fly(clean, 3.0)
-    fly(atk, 3.0)
+    fly_sim_offboard(clean, 3.0)
+    fly_sim_offboard(atk, 3.0)
     assert np.allclose(clean.truth.pos, atk.truth.pos, atol=1e-9)  # observation mode: truth untouched
     st = atk.attack_state
     r, c = atk.readings, clean.readings

@@ -1,8 +1,9 @@
-"""The demo orchestration: SITL with the GPS scenario + connect, read back from the flight log."""
+"""The demo: SITL with the GPS scenario + connect, read back from the flight log; and the scripted in-process flight."""
 
 from __future__ import annotations
 
-from armor_mav.demo_flight import run_demo
+from armor_mav.commands.demo import fly_scripted_autopilot_demo
+from armor_mav.demo_flight import SCENARIO, run_demo
 
 
 def test_demo_flight_pid(tmp_path):
@@ -18,9 +19,26 @@ def test_demo_flight_pid(tmp_path):
 
 def test_demo_flight_armor_cancels_the_spoof(tmp_path):
     """The README's main job with the shipped ARMOR: through the same 15 m drift it raises the GPS alert and
-    ends near the goal (measured over eight runs: 2.7-4.7 m; the PID ends 15.0 m off)."""
+    ends near the goal (the PID ends about the drift's size off)."""
     lines: list[str] = []
     (r,) = run_demo(tmp_path, controllers=("armor",), printer=lines.append)
     assert r.exit_code == 0 and r.log.is_file()
     assert any(a.startswith("ARMOR: GPS spoofing suspected") for a in r.alerts), r.alerts
     assert r.true_error_attack_end_m < 6.0 and r.true_error_end_m < 6.0, (r.true_error_attack_end_m, r.summary)
+
+
+def test_scripted_autopilot_demo_flies_north_and_lands():
+    r = fly_scripted_autopilot_demo()
+    events = [e.split("s  ", 1)[1] for e in r["events"]]  # "  4.2s  Takeoff complete"
+    assert events[:2] == ["Armed", "Mode: takeoff"] and events[-1] == "Disarmed", events
+    assert {"Mode: offboard", "Mode: hold", "Mode: land"} <= set(events)
+    assert 9.0 < r["target_ned"][0] < 11.0 and abs(r["target_ned"][2] + 5.0) < 0.5
+    assert r["true_error_m"] < 0.5 and r["max_estimate_error_m"] < 1.0
+    assert r["landed"] and not r["armed_at_end"]
+
+
+def test_scripted_autopilot_demo_under_gps_spoofing_believes_it_arrived():
+    r = fly_scripted_autopilot_demo(scenario=str(SCENARIO), seed=3)
+    est_error = sum((a - b) ** 2 for a, b in zip(r["estimate_at_target"], r["target_ned"])) ** 0.5
+    assert est_error < 1.0 and r["true_error_m"] > 5.0 and r["max_estimate_error_m"] > 10.0, r
+    assert r["landed"] and not r["armed_at_end"]

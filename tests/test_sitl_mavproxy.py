@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from sitl_support import Sitl
 
+from armor_mav.launcher import stop_process
+
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
 pytestmark = pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="MAVProxy not installed")
 
@@ -51,10 +53,5 @@ def test_mavproxy_lists_params_arms_takes_off_and_lands(tmp_path):
         expect("Mode LAND")
         expect("DISARMED", timeout=30)
     finally:
-        mp.terminate()
-        try:
-            mp.wait(5)
-        except subprocess.TimeoutExpired:
-            mp.kill()
-            mp.wait(5)
+        stop_process(mp, grace_s=5)
         sitl.stop()

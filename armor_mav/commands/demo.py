@@ -9,6 +9,7 @@ emulated autopilot alone in-process (no MAVLink, no learned controller).
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from armor_mav import __version__
@@ -35,26 +36,28 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.scripted:
         return _scripted(args)
-    from armor_mav.demo_flight import run_demo
+    from armor_mav.demo_flight import SCENARIO, run_demo
+    from armor_mav.launcher import LaunchError
 
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     if not names:
         raise ValueError("--controllers needs at least one name")
     print(f"armor-mav {__version__} demo: GPS spoofing in the SITL, controllers {', '.join(names)}")
-    from armor_mav.demo_flight import SCENARIO
-
     scenario = args.scenario or SCENARIO
     if not Path(scenario).is_file():
         raise ValueError(f"no such scenario file: {scenario}")
-    run_demo(args.out, controllers=names, weights_dir=args.weights_dir, fly_for=args.fly_for,
-             injection=args.injection or "observation", scenario=scenario)
+    try:
+        run_demo(args.out, controllers=names, weights_dir=args.weights_dir, fly_for=args.fly_for,
+                 injection=args.injection or "observation", scenario=scenario)
+    except LaunchError as e:
+        print(f"armor-mav: demo flight failed: {e}", file=sys.stderr)
+        return 1
     return 0
 
 
 def _scripted(args: argparse.Namespace) -> int:
-    from armor_mav.scripted_flight import fly
-
-    r = fly(scenario=args.scenario, airframe=args.airframe, seed=args.seed, injection=args.injection or "estimator")
+    r = fly_scripted_autopilot_demo(scenario=args.scenario, airframe=args.airframe, seed=args.seed,
+                                    injection=args.injection or "estimator")
     print(f"armor-mav {__version__} scripted flight ({args.airframe}, seed {args.seed}"
           f"{', scenario ' + args.scenario if args.scenario else ''})")
     for line in r["events"]:
@@ -66,3 +69,61 @@ def _scripted(args: argparse.Namespace) -> int:
     print(f"true error at target {r['true_error_m']:.2f} m; largest estimate error {r['max_estimate_error_m']:.2f} m")
     print(f"landed {r['landed']}, armed at end {r['armed_at_end']}, {r['sim_time_s']:.0f} s simulated")
     return 0
+
+
+def fly_scripted_autopilot_demo(scenario: str | None = None, airframe: str = "x500", seed: int = 0,
+                                injection: str = "estimator", north: float = 10.0, alt: float = 5.0) -> dict:
+    """The emulated autopilot alone, in-process: arm, take off, ``north`` m in OFFBOARD, hold, land.
+
+    Optionally under an attack scenario; returns the autopilot's events and the estimate against the truth.
+    """
+    import numpy as np
+
+    from simulator.attacks import load_scenario
+    from simulator.autopilot import Mode, PositionTarget
+    from simulator.world import Simulation
+
+    sim = Simulation(airframe, seed=seed, injection=injection)
+    schedule = load_scenario(scenario) if scenario else None
+    sim.reset(schedule=schedule)
+    ap = sim.autopilot
+    ap.params = type(ap.params)(**{**ap.params.__dict__, "takeoff_alt": alt})
+    log: list[str] = []
+    max_err = 0.0
+
+    def run(seconds: float, target: np.ndarray | None = None) -> None:
+        nonlocal max_err
+        for i in range(int(seconds * 240)):
+            if target is not None and i % 8 == 0:
+                ap.set_target(PositionTarget(pos=target))
+            sim.step(1)
+            max_err = max(max_err, float(np.linalg.norm(sim.estimate.pos - sim.truth.pos)))
+            while ap.events:
+                log.append(f"{sim.time:6.1f}s  {ap.events.popleft()}")
+
+    ap.arm(sim.estimate)
+    ap.set_mode(Mode.TAKEOFF, sim.estimate)
+    run(8.0)
+    target = sim.estimate.pos + np.array([north, 0.0, 0.0])
+    ap.set_target(PositionTarget(pos=target))
+    ap.set_mode(Mode.OFFBOARD, sim.estimate)
+    run(15.0, target)
+    reached_est = sim.estimate.pos.copy()
+    reached_true = sim.truth.pos.copy()
+    ap.set_mode(Mode.HOLD, sim.estimate)
+    run(2.0)
+    ap.set_mode(Mode.LAND, sim.estimate)
+    run(15.0)
+    result = {
+        "events": log,
+        "target_ned": target.tolist(),
+        "estimate_at_target": reached_est.tolist(),
+        "truth_at_target": reached_true.tolist(),
+        "true_error_m": float(np.linalg.norm(reached_true - target)),
+        "max_estimate_error_m": max_err,
+        "armed_at_end": ap.armed,
+        "landed": ap.landed,
+        "sim_time_s": sim.time,
+    }
+    sim.close()
+    return result
