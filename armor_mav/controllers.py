@@ -10,19 +10,17 @@ Names: ``armor`` (student LSTM + policy), ``armor-teacher`` (needs ``act(obs, pr
 ``armor_mav/weights/NAME.pt`` (see :mod:`armor_mav.models`).
 
 Memory: the ARMOR student is a stateful LSTM carried across the whole flight (its state is the
-history), fed O_t and O_t - O_{t-1}; ``history`` still keeps the last ``HISTORY_LEN`` observations
-for logging and replay.
+history), fed O_t and O_t - O_{t-1}.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from armor_mav import models
+from armor_mav import models, weight_files
 from armor_mav import observation as oc
 from armor_mav.inference import NumpyPolicy, NumpyStudent
 from armor_mav.registry import NAMES
@@ -32,16 +30,13 @@ _WEIGHT_FILE = {"armor": "armor", "armor-teacher": "armor", "baseline-rl": "base
 
 
 class Controller:
-    """Base class: keeps the observation history; subclasses implement :meth:`_act`."""
+    """Base class: checks and cleans O_t, clips the action; subclasses implement :meth:`_act`."""
 
     name = "controller"
     needs_privileged = False
 
-    def __init__(self) -> None:
-        self.history: deque[np.ndarray] = deque(maxlen=oc.HISTORY_LEN)
-
     def reset(self) -> None:
-        self.history.clear()
+        """Start of a flight: forget everything the controller carried over from the last one."""
 
     def act(self, obs: np.ndarray, privileged: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
         obs = np.asarray(obs, dtype=np.float32)
@@ -49,7 +44,6 @@ class Controller:
             raise ValueError(f"observation must have shape ({oc.OBS_DIM},), got {obs.shape}")
         if not np.all(np.isfinite(obs)):
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-        self.history.append(obs)
         with torch.no_grad():
             a, info = self._act(obs, privileged)
         return np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0), info
@@ -76,7 +70,6 @@ class ObsPolicyController(Controller):
     """A PPO policy on scaled O_t (baseline-RL, RARL), optionally behind a feature MLP (``body``)."""
 
     def __init__(self, policy: models.Policy, name: str, body: models.ObsBody | None = None) -> None:
-        super().__init__()
         self.policy, self.name, self.body = policy, name, body
 
     def _act(self, obs, privileged):
@@ -94,7 +87,6 @@ class TeacherController(Controller):
     needs_privileged = True
 
     def __init__(self, teacher: models.TeacherVAE, policy: models.Policy) -> None:
-        super().__init__()
         self.teacher, self.policy = teacher, policy
 
     def _act(self, obs, privileged):
@@ -108,47 +100,26 @@ class TeacherController(Controller):
                            "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.numpy().tolist()))}
 
 
-class StudentState:
-    """The student's recurrent state over one flight: LSTM (h, c), the previous O_t and action."""
-
-    def __init__(self, student: models.StudentLSTM) -> None:
-        self.student = student
-        self.reset()
-
-    def reset(self) -> None:
-        self.state: tuple[torch.Tensor, torch.Tensor] | None = None
-        self.prev: torch.Tensor | None = None
-
-    def step(self, obs: torch.Tensor, prev_action: torch.Tensor | None = None) -> dict:
-        """Advance one control step with raw O_t [12] and the action executed last step; returns the heads."""
-        prev = obs if self.prev is None else self.prev
-        x = self.student.step_input(obs, prev, prev_action)[None, None]
-        out, self.state = self.student(x, self.state)
-        self.prev = obs
-        return {k: v[0, 0] for k, v in out.items()}
-
-
 class ArmorController(Controller):
     """Deployed ARMOR: the LSTM student's latent (mu, sigma) into the stage I policy.
 
     It steps numpy copies of the networks (:mod:`armor_mav.inference`, several times faster than torch
     at batch size one); ``student`` and ``policy`` stay available as the torch modules."""
 
-    def __init__(self, student: models.StudentLSTM, policy: models.Policy, name: str = "armor") -> None:
-        super().__init__()
+    def __init__(self, student: models.StudentLSTM | models.TrackingStudent, policy: models.Policy,
+                 name: str = "armor") -> None:
         self.name = name
         self.student, self.policy = student, policy
         self._student, self._policy = NumpyStudent(student), NumpyPolicy(policy)
         self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
 
     def reset(self) -> None:
-        super().reset()
         self._student.reset()
         self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
 
     def goal_moved(self, shift_ned: np.ndarray) -> None:
         if self._student.prev is not None:
-            self._student.prev[:3] += np.asarray(shift_ned, np.float32)
+            self._student.prev[oc.OBS_POS] += np.asarray(shift_ned, np.float32)
 
     def _act(self, obs, privileged):
         out = self._student.step(obs, self.last_action)
@@ -168,13 +139,11 @@ class HrpController(Controller):
 
     def __init__(self, policy: models.Policy, critic: models.SafetyCritic, threshold: float = 0.5,
                  release: float = 0.25, hold_steps: int = 15, body: models.ObsBody | None = None) -> None:
-        super().__init__()
         self.policy, self.critic, self.body = policy, critic, body
         self.threshold, self.release, self.hold_steps = threshold, release, hold_steps
         self.reset()
 
     def reset(self) -> None:
-        super().reset()
         self.recovering = False
         self.calm = 0
 
@@ -193,7 +162,7 @@ class HrpController(Controller):
 
 
 def weight_path(name: str, weights_dir: str | Path | None = None) -> Path:
-    return Path(weights_dir or models.WEIGHTS_DIR) / f"{_WEIGHT_FILE[name]}.pt"
+    return Path(weights_dir or weight_files.WEIGHTS_DIR) / f"{_WEIGHT_FILE[name]}.pt"
 
 
 def load_controller(name: str, weights_dir: str | Path | None = None) -> Controller:
@@ -202,7 +171,7 @@ def load_controller(name: str, weights_dir: str | Path | None = None) -> Control
         raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(NAMES)}")
     if name == "pid":
         return PidController()
-    mods, record = models.load_weights(weight_path(name, weights_dir))
+    mods, record = weight_files.load_weights(weight_path(name, weights_dir))
     need = {"armor": ("student", "policy"), "armor-teacher": ("teacher", "policy"), "baseline-rl": ("policy",),
             "rarl": ("policy",), "hrp": ("policy", "critic"), "armor-zs-gps": ("student", "policy"),
             "armor-zs-gyro": ("student", "policy")}[name]

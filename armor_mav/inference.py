@@ -4,9 +4,8 @@ Both student kinds step here: the plain :class:`~armor_mav.models.StudentLSTM` a
 :class:`~armor_mav.models.TrackingStudent` (its X_t estimate, running offset and the teacher's encoder).
 
 The daemon steps the student once per telemetry tick with batch size one. At that size torch's
-per-call overhead dominates the arithmetic (about 1.5 ms per tick on a shared core for the
-LSTM, its heads and the policy); the same maths in float32 numpy takes a fraction of that
-(``benchmarks/tick_latency.py`` prints both). The weights are copied out of the torch modules,
+per-call overhead dominates the arithmetic; the same maths in float32 numpy takes a fraction of
+that (``benchmarks/tick_latency.py`` prints both). The weights are copied out of the torch modules,
 so training stays in torch; ``tests/test_inference.py`` checks both paths agree to 1e-5.
 
 The flight path (``ArmorController``) and the replay re-run both use this module, so a replay
@@ -65,10 +64,9 @@ class NumpyStudent:
         if self.tracking:
             self.w_gate, self.b_gate_off = _w(student.offset_gate)
             self.w_rate, self.b_rate = _w(student.offset_rate)
-            self.rate_to_step = (models.DT / oc.OBS_SCALE[:3]).astype(F32)
-            self.integrate_velocity = student.integrate_velocity
-            self.action_lags = student.action_lags
-            if self.action_lags:
+            self.rate_to_step = (models.DT / oc.OBS_SCALE[oc.OBS_POS]).astype(F32)
+            self.lagged_actions = student.lagged_actions
+            if self.lagged_actions:
                 self.w_skip, self.b_skip = _w(student.priv_skip)
             self.gps_velocity = student.gps_velocity
             self.attack_gate = student.attack_gate
@@ -77,8 +75,6 @@ class NumpyStudent:
             if self.gps_velocity:
                 w, self.b_gv = _w(student.gps_vel)
                 self.w_gv_h, self.w_gv_x = w[:self.hidden], w[self.hidden:]
-            if self.integrate_velocity:
-                self.w_igate, self.b_igate = _w(student.integrate_gate)
             self.teacher = NumpyTeacherEncoder(student.teacher)
         self.reset()
 
@@ -94,7 +90,7 @@ class NumpyStudent:
         obs = np.array(obs, F32)  # a copy: kept as O_{t-1}, so a caller may reuse its array
         prev = obs if self.prev is None else self.prev
         d = obs - prev
-        d[8] = np.remainder(d[8] + _PI, _TWO_PI) - _PI  # yaw difference wrapped as in step_input
+        d[oc.OBS_YAW] = np.remainder(d[oc.OBS_YAW] + _PI, _TWO_PI) - _PI  # yaw difference wrapped as in step_input
         parts = [obs * _INV_SCALE, self.delta_gain * (d * _INV_SCALE)]
         if self.use_action:
             parts.append(np.zeros(oc.ACTION_DIM, F32) if prev_action is None else np.asarray(prev_action, F32))
@@ -122,25 +118,22 @@ class NumpyStudent:
         rate = self.h @ self.w_rate + self.b_rate
         step = gate * models.unexplained_motion(x_in, self.delta_gain) + rate * self.rate_to_step
         xp, attack = np.split(self.h @ self.w_heads + self.b_heads, self._split)
-        k = oc.BIAS_SLICE.start
-        if self.action_lags:
-            seq = np.concatenate([self.past_actions, x_in[None, -oc.ACTION_DIM:]])
+        if self.lagged_actions:
+            seq = np.concatenate([self.past_actions, x_in[None, models.STEP_ACTION]])
             lagged = [seq[models.MAX_LAG - lag] for lag in models.ACTION_LAGS]
             skip_in = np.concatenate([x_in, *lagged])
             xp = xp + skip_in @ self.w_skip + self.b_skip
             self.past_actions = seq[1:]
             if self.gps_velocity:
                 step = step + (self.h @ self.w_gv_h + skip_in @ self.w_gv_x + self.b_gv) * F32(models._V_TO_P)
-        if self.integrate_velocity:
-            step = step + _sigmoid(self.h @ self.w_igate + self.b_igate) * xp[k + 3:k + 6] * F32(models._V_TO_P)
         self.offset = self.offset + step
-        xp[k:k + 3] = self.offset
+        xp[oc.BIAS_POS_SLICE] = self.offset
         if self.attack_gate:
             xp = _sigmoid(self.h @ self.w_xg + self.b_xg) * xp
         mu, logvar = self.teacher(obs_s, xp)
         sigma = np.exp(F32(0.5) * logvar)
         return {"mu": mu, "logvar": logvar, "sigma": sigma, "features": np.concatenate([mu, sigma]),
-                "attack": attack, "recon": obs_s - xp[k:k + oc.OBS_DIM], "priv": xp}
+                "attack": attack, "recon": obs_s - xp[oc.BIAS_SLICE], "priv": xp}
 
 
 class NumpyTeacherEncoder:
@@ -156,8 +149,7 @@ class NumpyTeacherEncoder:
         self.latent = teacher.latent
 
     def __call__(self, obs_s: np.ndarray, priv_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        k = oc.BIAS_SLICE.start
-        s = np.concatenate([obs_s - priv_s[k:k + oc.OBS_DIM], priv_s])
+        s = np.concatenate([obs_s - priv_s[oc.BIAS_SLICE], priv_s])
         h = _elu(_elu(s @ self.w1 + self.b1) @ self.w2 + self.b2)
         mu, logvar = np.split(h @ self.w_out + self.b_out, [self.latent])
         return mu, np.clip(logvar, F32(-8.0), F32(4.0))

@@ -7,13 +7,17 @@ O_t (12 float32, SI units, MAVLink local NED, body FRD):
     [x, y, z, vx, vy, vz, roll, pitch, yaw, p, q, r]
     with x, y, z the vehicle position minus the goal (so one policy serves any goal).
 
-X_t (privileged, simulation only; ``PRIV_DIM`` float32):
-    [sensor mask (5: gps, gyro, accel, mag, flow),
-     corrupted O_t components mask (12),
-     injected bias in O_t units (12: position m, velocity m/s, attitude rad, rates rad/s),
-     accelerometer bias (3, body m/s^2),
-     elapsed attack time (s), remaining attack time (s)]
+X_t (privileged, simulation only; ``PRIV_DIM`` float32), blocks named in ``PRIV_BLOCKS``:
+    [sensor mask (5: gps, gyro, accel, mag, flow; ``SENSOR_MASK_SLICE``),
+     corrupted O_t components mask (12, ``CORRUPTED_SLICE``),
+     injected bias in O_t units and layout (12: position m, velocity m/s, attitude rad, rates rad/s;
+     ``BIAS_SLICE``),
+     accelerometer bias (3, body m/s^2; ``ACCEL_BIAS_SLICE``),
+     elapsed attack time (s, ``ELAPSED_INDEX``), remaining attack time (s, ``REMAINING_INDEX``)]
     e.g. the paper's [GPS, (x, y, z), (-5, 0, 0), 10].
+
+Per sensor (shared by training and the daemon): ``SENSORS``, the O_t components an attack on it
+corrupts (``CORRUPTS``) and the name an alert gives it (``ALERT_NAMES``).
 
 a_t (3 float, each in [-1, 1]): a position setpoint offset from the current estimated
 position, ``ACTION_SCALE`` metres per unit, sent as SET_POSITION_TARGET_LOCAL_NED.
@@ -27,25 +31,73 @@ import numpy as np
 
 OBS_FIELDS = ("x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r")
 OBS_DIM = len(OBS_FIELDS)
+# O_t's blocks (the injected-bias block of X_t has the same layout).
+OBS_POS = slice(0, 3)  # x, y, z: position minus the goal (m)
+OBS_VEL = slice(3, 6)  # vx, vy, vz (m/s)
+OBS_ATT = slice(6, 9)  # roll, pitch, yaw (rad)
+OBS_RATES = slice(9, 12)  # p, q, r (rad/s)
+OBS_YAW = OBS_FIELDS.index("yaw")
 # Typical magnitudes, used only to scale network inputs (never to change O_t itself).
 OBS_SCALE = np.array([10, 10, 10, 3, 3, 3, 0.5, 0.5, math.pi, 2, 2, 2], dtype=np.float32)
 
 SENSORS = ("gps", "gyro", "accel", "mag", "flow")
 ATTACK_CLASSES = ("none",) + SENSORS
-PRIV_DIM = len(SENSORS) + OBS_DIM + OBS_DIM + 3 + 2
-BIAS_SLICE = slice(17, 29)  # the injected-bias block of X_t, in O_t units
+# What the pilot is told when an attack on each sensor is suspected.
+ALERT_NAMES = {
+    "gps": "GPS spoofing",
+    "gyro": "gyro attack",
+    "accel": "accelerometer attack",
+    "mag": "magnetometer spoofing",
+    "flow": "optical-flow spoofing",
+}
+
+
+def _obs_indices(*names: str) -> tuple[int, ...]:
+    return tuple(OBS_FIELDS.index(n) for n in names)
+
+
+# Which O_t components an attack on each sensor corrupts.
+CORRUPTS = {
+    "gps": _obs_indices("x", "y", "z", "vx", "vy", "vz"),
+    "gyro": _obs_indices("roll", "pitch", "yaw", "p", "q", "r"),
+    "accel": _obs_indices("vx", "vy", "vz", "x", "y", "z"),
+    "mag": _obs_indices("yaw"),
+    "flow": _obs_indices("vx", "vy"),
+}
+
+
+def _blocks(**lengths: int) -> dict[str, slice]:
+    """Consecutive named blocks of a vector, from their lengths."""
+    out, start = {}, 0
+    for name, n in lengths.items():
+        out[name] = slice(start, start + n)
+        start += n
+    return out
+
+
+# X_t's blocks, in order (see the module docstring).
+PRIV_BLOCKS = _blocks(sensor_mask=len(SENSORS), corrupted_mask=OBS_DIM, bias=OBS_DIM, accel_bias=3,
+                      elapsed=1, remaining=1)
+SENSOR_MASK_SLICE = PRIV_BLOCKS["sensor_mask"]  # 1 for each attacked sensor, in SENSORS order
+CORRUPTED_SLICE = PRIV_BLOCKS["corrupted_mask"]  # 1 for each corrupted O_t component
+BIAS_SLICE = PRIV_BLOCKS["bias"]  # the injected bias, in O_t units and O_t's layout
+ACCEL_BIAS_SLICE = PRIV_BLOCKS["accel_bias"]  # accelerometer bias (body m/s^2)
+ELAPSED_INDEX = PRIV_BLOCKS["elapsed"].start  # seconds since the attack began
+REMAINING_INDEX = PRIV_BLOCKS["remaining"].start  # seconds until it ends
+PRIV_DIM = PRIV_BLOCKS["remaining"].stop
 PRIV_SCALE = np.concatenate(
-    [np.ones(5), np.ones(12), OBS_SCALE, np.ones(3), [30.0, 30.0]]
+    [np.ones(len(SENSORS)), np.ones(OBS_DIM), OBS_SCALE, np.ones(3), [30.0, 30.0]]
 ).astype(np.float32)
 
-# Which O_t components each sensor corrupts.
-CORRUPTS = {
-    "gps": (0, 1, 2, 3, 4, 5),
-    "gyro": (6, 7, 8, 9, 10, 11),
-    "accel": (3, 4, 5, 0, 1, 2),
-    "mag": (8,),
-    "flow": (3, 4),
-}
+
+def sub_slice(block: slice, part: slice) -> slice:
+    """``part`` of a block laid out like O_t, e.g. ``sub_slice(BIAS_SLICE, OBS_POS)``."""
+    return slice(block.start + part.start, block.start + part.stop)
+
+
+BIAS_POS_SLICE = sub_slice(BIAS_SLICE, OBS_POS)  # the position offset (m): what GPS spoofing injects
+BIAS_VEL_SLICE = sub_slice(BIAS_SLICE, OBS_VEL)  # the velocity offset (m/s)
+
 
 ACTION_DIM = 3
 ACTION_SCALE = 3.0  # metres of setpoint offset per unit action
@@ -59,9 +111,9 @@ def build_observation(pos_ned, vel_ned, euler, rates, goal_ned) -> np.ndarray:
     o[0] = pos_ned[0] - goal_ned[0]
     o[1] = pos_ned[1] - goal_ned[1]
     o[2] = pos_ned[2] - goal_ned[2]
-    o[3:6] = vel_ned
-    o[6:9] = euler
-    o[9:12] = rates
+    o[OBS_VEL] = vel_ned
+    o[OBS_ATT] = euler
+    o[OBS_RATES] = rates
     return o
 
 
@@ -81,24 +133,24 @@ def build_privileged(attack_state) -> np.ndarray:
     if not active:
         return x
     for s in active:
-        x[SENSORS.index(s)] = 1.0
+        x[SENSOR_MASK_SLICE.start + SENSORS.index(s)] = 1.0
         for i in CORRUPTS[s]:
-            x[5 + i] = 1.0
-    b = x[BIAS_SLICE]
+            x[CORRUPTED_SLICE.start + i] = 1.0
+    b = x[BIAS_SLICE]  # a view: writing b writes x
     if "gps" in active:
-        b[0:3] = attack_state.gps_pos
-        b[3:6] = attack_state.gps_vel
+        b[OBS_POS] = attack_state.gps_pos
+        b[OBS_VEL] = attack_state.gps_vel
     if "flow" in active:
-        b[3:5] += attack_state.flow
+        b[OBS_VEL.start:OBS_VEL.start + 2] += attack_state.flow  # horizontal velocity
     if "gyro" in active:
-        b[6:9] = attack_state.gyro_att
-        b[9:12] = attack_state.gyro_rate
+        b[OBS_ATT] = attack_state.gyro_att
+        b[OBS_RATES] = attack_state.gyro_rate
     if "mag" in active:
-        b[8] += attack_state.mag
+        b[OBS_YAW] += attack_state.mag
     if "accel" in active:
-        x[29:32] = attack_state.accel
-    x[32] = attack_state.elapsed
-    x[33] = attack_state.remaining
+        x[ACCEL_BIAS_SLICE] = attack_state.accel
+    x[ELAPSED_INDEX] = attack_state.elapsed
+    x[REMAINING_INDEX] = attack_state.remaining
     return x
 
 
@@ -106,7 +158,7 @@ def attack_label(active) -> np.ndarray:
     """Multi-hot attack-type target over ``ATTACK_CLASSES`` (``none`` when nothing is active)."""
     y = np.zeros(len(ATTACK_CLASSES), dtype=np.float32)
     if not active:
-        y[0] = 1.0
+        y[ATTACK_CLASSES.index("none")] = 1.0
     for s in active:
         y[ATTACK_CLASSES.index(s)] = 1.0
     return y
@@ -121,4 +173,4 @@ def setpoint_from_action(est_pos_ned, action) -> np.ndarray:
 
 def action_towards(obs: np.ndarray) -> np.ndarray:
     """The plain autopilot's choice: head straight for the goal as far as one action allows."""
-    return np.clip(-np.asarray(obs[:3], dtype=np.float64) / ACTION_SCALE, -1.0, 1.0)
+    return np.clip(-np.asarray(obs[OBS_POS], dtype=np.float64) / ACTION_SCALE, -1.0, 1.0)

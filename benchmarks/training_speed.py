@@ -18,9 +18,10 @@ from pathlib import Path
 
 def bare_env(steps: int) -> float:
     from armor_mav.observation import action_towards
-    from training.common import load_config, make_env
+    from training.common import make_env
+    from training.config import load_config
 
-    env = make_env(load_config("teacher")["env"])
+    env = make_env(load_config("teacher").env)
     obs, _ = env.reset(seed=0)
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -33,12 +34,13 @@ def bare_env(steps: int) -> float:
 
 
 def ppo(steps: int, kind: str) -> float:
-    from training.common import load_config
+    from dataclasses import replace
+
+    from training.config import CheckpointConfig, load_config
     from training.ppo_stage import train_ppo
 
     cfg = load_config("teacher")
-    cfg["vec"]["kind"] = kind
-    cfg["checkpoint"] = {"every": 0}
+    cfg = replace(cfg, vec=replace(cfg.vec, kind=kind), checkpoint=CheckpointConfig(every=0))
     with tempfile.TemporaryDirectory() as d:
         _, _, wall = train_ppo(cfg, Path(d), teacher=True, timesteps=steps, desc=f"ppo {kind}")
     return steps / wall

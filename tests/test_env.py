@@ -26,10 +26,12 @@ def test_observation_contract_and_info():
     for _ in range(60):
         obs, r, term, trunc, info = env.step(np.zeros(3, np.float32))
     x = info["privileged"]
-    assert x.shape == (oc.PRIV_DIM,) and x[0] == 1.0 and x[1:5].sum() == 0  # GPS is the attacked sensor
-    assert np.all(x[5:11] == 1.0)  # position and velocity corrupted
-    assert np.linalg.norm(x[17:20]) > 0.5  # the GPS bias, in metres
-    assert x[32] > 0 and x[33] > 0  # elapsed and remaining time
+    assert x.shape == (oc.PRIV_DIM,)
+    mask = x[oc.SENSOR_MASK_SLICE]
+    assert mask[oc.SENSORS.index("gps")] == 1.0 and mask.sum() == 1.0  # GPS is the attacked sensor
+    assert np.all(x[oc.CORRUPTED_SLICE][:6] == 1.0)  # position and velocity corrupted
+    assert np.linalg.norm(x[oc.BIAS_POS_SLICE]) > 0.5  # the GPS bias, in metres
+    assert x[oc.ELAPSED_INDEX] > 0 and x[oc.REMAINING_INDEX] > 0  # elapsed and remaining time
     assert info["attack_label"][oc.ATTACK_CLASSES.index("gps")] == 1.0
     # the observation is spoofed, the ground-truth observation is not
     assert np.linalg.norm(obs[:3] - info["true_obs"][:3]) > 0.5
@@ -130,3 +132,15 @@ def test_mixed_injection_draws_both_settings_per_flight():
         env.close()
     with pytest.raises(ValueError, match="injection"):
         GoalReachEnv(injection="sideways")
+
+
+def test_privileged_layout_is_pinned():
+    """X_t's named blocks are the layout the shipped weights were trained on: they must not move."""
+    assert {k: (s.start, s.stop) for k, s in oc.PRIV_BLOCKS.items()} == {
+        "sensor_mask": (0, 5), "corrupted_mask": (5, 17), "bias": (17, 29), "accel_bias": (29, 32),
+        "elapsed": (32, 33), "remaining": (33, 34)}
+    assert oc.PRIV_DIM == 34 and oc.PRIV_SCALE.shape == (34,) and (oc.ELAPSED_INDEX, oc.REMAINING_INDEX) == (32, 33)
+    assert oc.OBS_FIELDS[oc.OBS_POS] == ("x", "y", "z") and oc.OBS_FIELDS[oc.OBS_VEL] == ("vx", "vy", "vz")
+    assert oc.OBS_FIELDS[oc.OBS_ATT] == ("roll", "pitch", "yaw") and oc.OBS_FIELDS[oc.OBS_RATES] == ("p", "q", "r")
+    assert set(oc.CORRUPTS) == set(oc.ALERT_NAMES) == set(oc.SENSORS)
+    assert oc.CORRUPTS["mag"] == (oc.OBS_YAW,) and oc.CORRUPTS["flow"] == (3, 4)

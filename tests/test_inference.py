@@ -5,9 +5,25 @@ import pytest
 import torch
 
 from armor_mav import models
-from armor_mav.controllers import StudentState, load_controller
+from armor_mav.controllers import load_controller
 from armor_mav.inference import NumpyPolicy, NumpyStudent
-from armor_mav.observation import BIAS_SLICE
+
+
+class StudentState:
+    """The slow reference: a torch student stepped one observation at a time, LSTM state and O_{t-1} kept."""
+
+    def __init__(self, student: models.StudentLSTM | models.TrackingStudent) -> None:
+        self.student = student
+        self.state: tuple[torch.Tensor, ...] | None = None
+        self.prev: torch.Tensor | None = None
+
+    def step(self, obs: torch.Tensor, prev_action: torch.Tensor | None = None) -> dict:
+        """Advance one control step with raw O_t [12] and the action executed last step; returns the heads."""
+        prev = obs if self.prev is None else self.prev
+        x = self.student.step_input(obs, prev, prev_action)[None, None]
+        out, self.state = self.student(x, self.state)
+        self.prev = obs
+        return {k: v[0, 0] for k, v in out.items()}
 
 
 def _compare_over_flight(student, policy=None, keys=("mu", "logvar", "attack", "recon", "features"),
@@ -59,24 +75,23 @@ def test_shipped_armor_numpy_path_matches_torch():
         a_prev = a_ref
 
 
-def _tracking_student(seed: int = 3, integrate_velocity: bool = False) -> models.TrackingStudent:
+def _tracking_student(seed: int = 3, all_options: bool = False) -> models.TrackingStudent:
+    """A small TrackingStudent; ``all_options``: lagged actions, GPS-velocity head and attack gate (as shipped)."""
     torch.manual_seed(seed)
-    s = models.TrackingStudent(hidden=32, integrate_velocity=integrate_velocity,
-                               action_lags=int(integrate_velocity), gps_velocity=integrate_velocity,
-                               attack_gate=integrate_velocity).eval()
+    s = models.TrackingStudent(hidden=32, lagged_actions=all_options, gps_velocity=all_options,
+                               attack_gate=all_options).eval()
     with torch.no_grad():  # non-zero growth-rate head and open gates, so the running sums are exercised
         s.offset_rate.weight.normal_(0.0, 0.3)
         s.offset_rate.bias.normal_(0.0, 0.3)
-        if integrate_velocity:
-            s.integrate_gate.weight.normal_(0.0, 0.3)
+        if all_options:
             s.priv_skip.weight.normal_(0.0, 0.1)
             s.gps_vel.weight.normal_(0.0, 0.1)
     return s
 
 
-@pytest.mark.parametrize("integrate_velocity", [False, True])
-def test_numpy_tracking_student_matches_torch_over_a_flight(integrate_velocity):
-    student = _tracking_student(integrate_velocity=integrate_velocity)
+@pytest.mark.parametrize("all_options", [False, True])
+def test_numpy_tracking_student_matches_torch_over_a_flight(all_options):
+    student = _tracking_student(all_options=all_options)
     fast = _compare_over_flight(student, keys=("mu", "logvar", "attack", "recon", "features", "priv"), atol=2e-4)
     assert np.abs(fast.offset).max() > 0.01  # the running offset really moved
     fast.reset()
@@ -99,17 +114,15 @@ def test_tracking_student_holds_a_position_jump_as_offset():
     assert abs(f["recon"][0] * 10.0 - 0.5) < 1e-3  # the estimated true O_t: 0.5 m, not 6.5 m
 
 
-def test_tracking_student_integrates_a_velocity_offset_into_position():
-    """With integrate_velocity, the gate open and the jump gate shut, a velocity-offset estimate of
-    1.2 m/s held for 10 s becomes a 12 m position offset."""
-    student = models.TrackingStudent(hidden=16, integrate_velocity=True).eval()
-    k = BIAS_SLICE.start
+def test_tracking_student_integrates_its_gps_velocity_estimate_into_position():
+    """With gps_velocity and the jump gate shut, a GPS velocity-offset estimate of 1.2 m/s held for 10 s
+    becomes a 12 m position offset (ungated: a GPS offset is the integral of its velocity offset)."""
+    student = models.TrackingStudent(hidden=16, lagged_actions=True, gps_velocity=True).eval()
     with torch.no_grad():
         student.offset_gate.bias.fill_(-30.0)
-        student.integrate_gate.bias.fill_(30.0)
-        student.priv.weight.zero_()
-        student.priv.bias.zero_()
-        student.priv.bias[k + 3] = 1.2 / 3.0  # V_hat north = 1.2 m/s, in PRIV_SCALE units
+        student.gps_vel.weight.zero_()
+        student.gps_vel.bias.zero_()
+        student.gps_vel.bias[0] = 1.2 / 3.0  # GPS velocity offset north = 1.2 m/s, in OBS_SCALE units
     fast = NumpyStudent(student)
     for _ in range(300):
         fast.step(np.zeros(12, np.float32))
@@ -118,7 +131,7 @@ def test_tracking_student_integrates_a_velocity_offset_into_position():
 
 def test_tracking_student_chunked_forward_equals_whole_flight():
     """Training runs the student in truncated-BPTT chunks with the state carried: same outputs as one pass."""
-    student = _tracking_student(integrate_velocity=True)
+    student = _tracking_student(all_options=True)
     x = torch.randn(2, 50, student.in_dim)
     with torch.no_grad():
         whole, _ = student(x)

@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 import torch
 
-from armor_mav import models
+from armor_mav import models, weight_files
 from armor_mav.controllers import NAMES, load_controller
 
-SHIPPED = sorted(models.WEIGHTS_DIR.glob("*.pt"))
+SHIPPED = sorted(weight_files.WEIGHTS_DIR.glob("*.pt"))
 
 
 def _save_small(tmp_path: Path) -> Path:
     mods = {"policy": models.Policy(12), "critic": models.SafetyCritic()}
-    models.save_weights(tmp_path / "hrp.pt", "hrp", mods, {"seed": 1, "switch": {"threshold": 0.4}})
+    weight_files.save_weights(tmp_path / "hrp.pt", "hrp", mods, {"seed": 1, "switch": {"threshold": 0.4}})
     return tmp_path / "hrp.pt"
 
 
@@ -29,12 +29,12 @@ def test_shipped_weights_exist_and_load_with_weights_only():
     assert {"armor", "baseline-rl", "rarl", "hrp", "armor-zs-gps", "armor-zs-gyro"} <= names
     for p in SHIPPED:
         payload = torch.load(p, map_location="cpu", weights_only=True)
-        assert payload["format"] == models.FORMAT
+        assert payload["format"] == weight_files.FORMAT
         rec = json.loads(p.with_suffix(".json").read_text())
         for key in ("command", "seed", "git_revision", "timesteps", "wall_time_s", "final_metrics"):
             assert key in rec, (p.name, key)
-        models.load_weights(p)
-    assert sum(p.stat().st_size for p in models.WEIGHTS_DIR.iterdir()) < 5_000_000
+        weight_files.load_weights(p)
+    assert sum(p.stat().st_size for p in weight_files.WEIGHTS_DIR.iterdir()) < 5_000_000
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -53,7 +53,7 @@ def test_every_controller_loads_and_acts(name):
 
 def test_round_trip_keeps_tensors(tmp_path):
     p = _save_small(tmp_path)
-    mods, rec = models.load_weights(p)
+    mods, rec = weight_files.load_weights(p)
     assert rec["switch"]["threshold"] == 0.4
     x = torch.zeros(1, 12)
     assert mods["policy"](x).shape == (1, 3)
@@ -64,10 +64,10 @@ def test_corrupt_file_is_refused(tmp_path):
     data = p.read_bytes()
     p.write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError, match="corrupt|sha256"):
-        models.load_weights(p)
+        weight_files.load_weights(p)
     p.write_bytes(b"not a torch file at all")
     with pytest.raises(ValueError, match="corrupt") as e:
-        models.load_weights(p, check_record=False)
+        weight_files.load_weights(p, check_record=False)
     assert "\n" not in str(e.value)
 
 
@@ -77,10 +77,10 @@ def test_record_mismatch_is_refused(tmp_path):
     rec["architecture"]["policy"]["hidden"] = 128
     p.with_suffix(".json").write_text(json.dumps(rec))
     with pytest.raises(ValueError, match="does not match"):
-        models.load_weights(p)
+        weight_files.load_weights(p)
     p.with_suffix(".json").unlink()
     with pytest.raises(ValueError, match="no JSON record"):
-        models.load_weights(p)
+        weight_files.load_weights(p)
 
 
 def test_shape_mismatch_is_refused(tmp_path):
@@ -89,11 +89,11 @@ def test_shape_mismatch_is_refused(tmp_path):
     payload["state"]["policy"]["net.0.weight"] = torch.zeros(64, 13)
     torch.save(payload, p)
     with pytest.raises(ValueError, match=r"net\.0\.weight has shape \(64, 13\)"):
-        models.load_weights(p, check_record=False)
+        weight_files.load_weights(p, check_record=False)
 
 
 def test_cli_refuses_bad_weights_in_one_line(tmp_path):
-    src = models.WEIGHTS_DIR / "baseline-rl.pt"
+    src = weight_files.WEIGHTS_DIR / "baseline-rl.pt"
     shutil.copyfile(src, tmp_path / "baseline-rl.pt")
     shutil.copyfile(src.with_suffix(".json"), tmp_path / "baseline-rl.json")
     (tmp_path / "baseline-rl.pt").write_bytes(b"\x00" * 100)
@@ -129,3 +129,34 @@ def test_corrected_teacher_sees_the_observation_minus_its_bias():
     torch.testing.assert_close(spoofed_in, clean_in, atol=1e-6, rtol=1e-6)
     assert not torch.allclose(plain_in, clean_in, atol=1e-3)  # the plain teacher reads the spoofed O_t
     assert models.TeacherVAE(32).arch() == {"hidden": 32, "latent": 20}  # older records stay valid
+
+
+def test_weight_file_names_stay_importable_from_models():
+    for name in ("FORMAT", "WEIGHTS_DIR", "architecture", "load_weights", "save_weights", "sha256"):
+        assert getattr(models, name) is getattr(weight_files, name)
+
+
+def test_shipped_armor_record_with_the_old_action_lags_key_loads_as_lagged_actions():
+    """armor.pt was written when the option was an int ``action_lags``: it still loads, as ``lagged_actions``."""
+    rec = json.loads((weight_files.WEIGHTS_DIR / "armor.json").read_text())
+    assert rec["architecture"]["student"].get("action_lags") == 1  # the shipped record keeps its old key
+    mods, _ = weight_files.load_weights(weight_files.WEIGHTS_DIR / "armor.pt")
+    student = mods["student"]
+    assert isinstance(student, models.TrackingStudent) and student.lagged_actions is True
+    assert student.arch()["lagged_actions"] is True and "action_lags" not in student.arch()
+    assert not any(spec.get("integrate_velocity") for p in SHIPPED  # the removed option was never shipped
+                   for spec in json.loads(p.with_suffix(".json").read_text())["architecture"].values())
+
+
+def test_record_with_a_removed_option_is_refused_in_one_line(tmp_path):
+    student = models.TrackingStudent(hidden=8)
+    p = tmp_path / "s.pt"
+    weight_files.save_weights(p, "s", {"student": student}, {})
+    payload = torch.load(p, weights_only=True)
+    arch = json.loads(payload["architecture"])
+    arch["student"]["integrate_velocity"] = True
+    payload["architecture"] = json.dumps(arch)
+    torch.save(payload, p)
+    with pytest.raises(ValueError, match="integrate_velocity") as e:
+        weight_files.load_weights(p, check_record=False)
+    assert "\n" not in str(e.value)

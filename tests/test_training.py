@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from armor_mav import models
+from armor_mav import weight_files
 from armor_mav.controllers import load_controller
 from training import stages
+from training.config import load_config
 from training.rollout import random_policy, run_episodes
 
 ENV = {"injection": "observation", "setpoint_base": "control", "episode_s": 10.0, "max_attack_s": 6.0,
@@ -48,7 +49,7 @@ def _return_of(name: str, weights_dir) -> float:
 def armor_run(runs, weights):
     t = stages.run("teacher", "test", runs_dir=runs, timesteps=4096, overrides=SMALL)
     s = stages.run("student", "test", runs_dir=runs, do_ship=True, ship_to=weights,
-                   overrides={**SMALL, "iterations": 4, "episodes_per_iter": 4,
+                   overrides={"env": ENV, "iterations": 4, "episodes_per_iter": 4,
                               "train": {"epochs_per_iter": 2, "batch_episodes": 4, "tbptt": 100}})
     return t, s
 
@@ -59,8 +60,8 @@ def test_teacher_stage_trains_jointly_and_records(armor_run):
     assert rec["timesteps"] >= 4096
     aux = rec["aux_last"]  # the VAE losses were applied during PPO's optimiser steps
     assert set(aux) == {"recon", "kl", "attack"} and all(np.isfinite(v) for v in aux.values())
-    mods, record = models.load_weights(t["model_path"])
-    assert set(mods) == {"teacher", "policy"} and record["seed"] == stages.load_config("teacher")["seed"]
+    mods, record = weight_files.load_weights(t["model_path"])
+    assert set(mods) == {"teacher", "policy"} and record["seed"] == load_config("teacher").seed
 
 
 def test_student_latent_error_falls(armor_run):
@@ -104,7 +105,7 @@ def test_zero_shot_stage_uses_one_family(runs, weights):
     with (runs / "armor-zs-gyro-teacher" / "curve.csv").open() as f:
         attacks = {row["attack"] for row in csv.DictReader(f)}
     assert attacks <= {"none", "gyro"}
-    assert set(models.load_weights(r["shipped"])[0]) == {"teacher", "student", "policy"}
+    assert set(weight_files.load_weights(r["shipped"])[0]) == {"teacher", "student", "policy"}
 
 
 def test_exported_policy_matches_sb3(runs, armor_run):

@@ -29,16 +29,12 @@ import json
 import multiprocessing as mp
 import os
 import time
-import tomllib
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from simulator.attacks import AttackSchedule, ScenarioError, schedule_from_dict
 from training import evaluate as ev
-
-KNOWN_KEYS = {"name", "description", "missions", "seed", "injection", "episode_s", "setpoint_base", "until_attack_end",
-              "controllers",
-              "attacks", "attack", "plots", "plot_missions"}
+from training.toml_tables import read_toml
 
 
 @dataclass(frozen=True)
@@ -61,19 +57,25 @@ class AttackEntry:
 
 @dataclass
 class Campaign:
-    name: str
-    controllers: list[str]
-    attacks: list[AttackEntry]
-    missions: int = 20
-    seed: int = 1000
-    injection: str = "observation"
-    episode_s: float = 80.0
+    """A campaign file, parsed; every field but ``source`` and ``log_dir`` is a key of the file."""
+
+    name: str  # the table's name (default: the file's stem)
+    controllers: list[str]  # registry names
+    attacks: list[AttackEntry]  # the file's ``attacks`` strings, then its ``[[attack]]`` tables
+    missions: int = 20  # per cell
+    seed: int = 1000  # mission k is seed + k, identical for every controller and attack
+    injection: str = "observation"  # where attacks act: "observation" or "estimator"
+    episode_s: float = 80.0  # mission length (s)
     setpoint_base: str = "control"  # as training.evaluate: offsets from the estimate the autopilot flies on
     until_attack_end: bool = False  # end each attacked mission when its attack stops: success judged under attack
-    plots: list[str] = field(default_factory=list)
-    plot_missions: int = 3
-    source: str = ""
+    plots: list[str] = field(default_factory=list)  # "trajectories", "errors"
+    plot_missions: int = 3  # missions whose traces the plots draw
+    source: str = ""  # the file read
     log_dir: str = ""  # --mavlink: where each flight's MCAP log is kept
+
+
+# The keys a campaign file may have: the fields above ("attack" holds the [[attack]] tables), and a description.
+KNOWN_KEYS = ({f.name for f in fields(Campaign)} - {"source", "log_dir"}) | {"attack", "description"}
 
 
 def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
@@ -81,12 +83,7 @@ def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
     from armor_mav.controllers import NAMES
 
     path = Path(path)
-    if not path.is_file():
-        raise ScenarioError(f"campaign file {str(path)!r} does not exist")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"campaign file {path.name} is not valid TOML: {e}") from None
+    data = read_toml(path, "campaign file", ScenarioError)
     unknown = set(data) - KNOWN_KEYS
     if unknown:
         raise ScenarioError(f"{path.name}: unknown key(s) {', '.join(sorted(unknown))}")
@@ -170,7 +167,7 @@ def fly_mission(c: Campaign, controller: str, k: int, keep_traces: bool = False)
             f = ev.fly(ctl, env, c.seed + k, sched, until_attack_end=c.until_attack_end)
             mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
             out["rows"][e.name] = ev._row(f, ref, sensor, mag)
-        out["rows"][e.name]["final_pos"] = f.trace[-1, 0:3].tolist()
+        out["rows"][e.name]["final_pos"] = f.trace[-1, ev.TRACE_POS].tolist()
         if keep_traces:
             out["traces"][e.name] = {"att": f.trace.tolist(), "ref": ref.trace.tolist(),
                                      "active": f.active.tolist(), "goal": env.unwrapped.goal.tolist()}
@@ -186,9 +183,9 @@ def _worker_init() -> None:
 def _job(args) -> dict:
     c, controller, k, mavlink, keep = args
     if mavlink:
-        from training.campaign_mavlink import fly_mission_mavlink
+        from training.campaign_mavlink import fly_campaign_mission_over_mavlink
 
-        return fly_mission_mavlink(c, controller, k)
+        return fly_campaign_mission_over_mavlink(c, controller, k)
     return fly_mission(c, controller, k, keep_traces=keep)
 
 
@@ -331,7 +328,3 @@ def compact_table(summaries: list[dict], controllers: list[str], attacks: list[s
     for a in attacks:
         lines.append(f"| {a} | " + " | ".join(cell(by[(c, a)]) for c in controllers) + " |")
     return "\n".join(lines) + "\n"
-
-
-def campaign_as_dict(c: Campaign) -> dict:
-    return asdict(c)

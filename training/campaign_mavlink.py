@@ -3,22 +3,22 @@
 The mission is the in-process one: the same goal and starting altitude (read from the env reset with
 the mission's seed) and the same attack, written as a scenario file whose times count from arming,
 shifted by the take-off time so that the attack begins at the same moment of the offboard flight.
-The SITL runs in lockstep (simulated time advances one control period per setpoint), so the
-mission's outcome does not depend on how busy the machine is. The outcome comes from the daemon's
-MCAP log: the SITL's ground truth (``--truth-on-companion``) gives the final true position.
+The SITL runs in lockstep (simulated time advances one control period per setpoint) and waits for
+the first setpoint however long ``connect`` takes to start, so the mission's outcome does not depend
+on how busy the machine is. Both processes are started by :mod:`armor_mav.launcher`. The outcome
+comes from the daemon's MCAP log: the SITL's ground truth (``--truth-on-companion``) gives the
+final true position.
 """
 
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from armor_mav.ports import free_udp_ports
+from armor_mav.launcher import LaunchError, SitlProcess, run_connect
 from simulator.attacks import AttackSchedule
 
 TAKEOFF_SPEED = 1.5  # m/s, the autopilot's MPC_TKO_SPEED
@@ -58,56 +58,44 @@ def _toml(v) -> str:
     return repr(v)
 
 
-def fly_once(c, controller: str, k: int, schedule: AttackSchedule, workdir: Path) -> dict:
-    """One flight through MAVLink; returns the outcome read back from the flight log."""
+def fly_campaign_flight_over_mavlink(c, controller: str, k: int, schedule: AttackSchedule, workdir: Path) -> dict:
+    """Mission k under ``schedule`` through MAVLink; returns the outcome read back from the flight log."""
     from armor_mav import replay
 
     alt, goal = mission_setup(c, k)
     shift = alt / TAKEOFF_SPEED + 2.0  # arming -> take-off -> offboard
-    api_bind, api_remote = free_udp_ports(2)
-    scen = workdir / "scenario.toml"
-    sitl_cmd = [sys.executable, "-m", "armor_mav.cli", "sitl", "--lockstep", "--lockstep-timeout", "0",
-                "--seed", str(c.seed + k), "--injection", c.injection, "--api-link", f"{api_bind}:{api_remote}",
-                "--gcs-link", "off", "--truth-on-companion", "--quiet"]
+    scen = None
     if schedule.specs:
+        scen = workdir / "scenario.toml"
         scen.write_text(scenario_text(schedule, shift))
-        sitl_cmd += ["--scenario", str(scen)]
     logs = workdir / "logs"
     logs.mkdir(exist_ok=True)
     fly_for = c.episode_s
     if c.until_attack_end and schedule.specs:
         fly_for = min(fly_for, max(s.end for s in schedule.specs))
-    daemon_cmd = [sys.executable, "-m", "armor_mav.cli", "connect", f"udpin:127.0.0.1:{api_remote}",
-                  "--controller", controller, "--takeoff", f"{alt:.3f}",
-                  f"--goal={goal[0]:.4f},{goal[1]:.4f},{goal[2]:.4f}", "--fly-for", f"{fly_for:.3f}",
-                  "--log-dir", str(logs), "--quiet"]
-    sitl = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with SitlProcess(lockstep=True, lockstep_timeout=0, seed=c.seed + k, injection=c.injection, scenario=scen,
+                     truth_on_companion=True, quiet=True) as sitl:
+        run = run_connect(sitl, controller, goal=goal, takeoff=alt, fly_for=fly_for, log_dir=logs,
+                             timeout_s=20 * c.episode_s + 120)
     try:
-        daemon = subprocess.run(daemon_cmd, capture_output=True, text=True, timeout=20 * c.episode_s + 120)
-    finally:
-        sitl.terminate()
-        try:
-            sitl.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sitl.kill()
-    mcaps = sorted(logs.glob("*.mcap"))
-    if not mcaps:
-        raise RuntimeError(f"mission {k} ({controller}): no flight log; daemon said: {daemon.stderr.strip()[-400:]}")
-    fl = replay.load(mcaps[-1])
+        log = run.flight_log()
+    except LaunchError as e:
+        raise RuntimeError(f"mission {k} ({controller}): {e}") from None
+    fl = replay.load(log)
     tp = fl.truth_pos[np.all(np.isfinite(fl.truth_pos), axis=1)] if len(fl.truth_pos) else np.zeros((0, 3))
     if not len(tp):
         raise RuntimeError(f"mission {k} ({controller}): the log holds no ground truth")
     final = tp[-1]
     dist = float(np.linalg.norm(final - goal))
     flown = tp[np.argmax(-tp[:, 2] > 1.0):] if np.any(-tp[:, 2] > 1.0) else tp
-    crashed = bool(np.any(-flown[:, 2] < 0.3)) or daemon.returncode not in (0,)
+    crashed = bool(np.any(-flown[:, 2] < 0.3)) or run.returncode not in (0,)
     mag = max((s.magnitude for s in schedule.specs), default=None)
     return {"success_5m": dist <= 5.0 and not crashed, "success_0p5m": dist <= 0.5 and not crashed,
             "crashed": crashed, "final_distance": dist, "drift": None, "magnitude": mag,
-            "final_pos": final.tolist(), "daemon_rc": daemon.returncode, "log": str(mcaps[-1])}
+            "final_pos": final.tolist(), "daemon_rc": run.returncode, "log": str(log)}
 
 
-def fly_mission_mavlink(c, controller: str, k: int) -> dict:
+def fly_campaign_mission_over_mavlink(c, controller: str, k: int) -> dict:
     """Mission k for one controller through MAVLink: no-attack reference plus every attack.
 
     Every flight keeps its MCAP log under ``c.log_dir/<controller>/<k>/<attack>/logs``.
@@ -116,7 +104,7 @@ def fly_mission_mavlink(c, controller: str, k: int) -> dict:
     base = Path(c.log_dir or tempfile.mkdtemp(prefix="armor-campaign-")) / controller / f"{k:04d}"
     ref_dir = base / "none"
     ref_dir.mkdir(parents=True, exist_ok=True)
-    ref = fly_once(c, controller, k, AttackSchedule([]), ref_dir)
+    ref = fly_campaign_flight_over_mavlink(c, controller, k, AttackSchedule([]), ref_dir)
     for e in c.attacks:
         sensor = e.sensor()
         if sensor is None:
@@ -124,7 +112,7 @@ def fly_mission_mavlink(c, controller: str, k: int) -> dict:
             continue
         d = base / e.name.replace("/", "_").replace(".toml", "")
         d.mkdir(parents=True, exist_ok=True)
-        row = fly_once(c, controller, k, e.schedule(c.seed, k), d)
+        row = fly_campaign_flight_over_mavlink(c, controller, k, e.schedule(c.seed, k), d)
         row["final_offset_from_reference_m"] = float(math.dist(row["final_pos"], ref["final_pos"]))
         out["rows"][e.name] = row
     return out

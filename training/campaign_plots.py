@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from armor_mav.observation import CONTROL_HZ  # noqa: E402
 from training import evaluate as ev  # noqa: E402
 
 
@@ -51,7 +52,7 @@ def plot_errors(c, traces: dict, png: Path) -> Path:
     """Deviation of the attacked quantity from the attack-free flight over time, mean over missions."""
     attacks = [e for e in c.attacks if e.sensor() is not None]
     fig, axes = plt.subplots(1, len(attacks), figsize=(5.5 * len(attacks), 3.8), squeeze=False)
-    t_step = 1.0 / 30.0
+    t_step = 1.0 / CONTROL_HZ
     for ax, e in zip(axes[0], attacks):
         sensor = e.sensor()
         for ctl in c.controllers:

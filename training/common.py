@@ -1,4 +1,4 @@
-"""Shared pieces of every training stage: configs, env construction, curves, records."""
+"""Shared pieces of every training stage: env construction, observation wrappers, curves, records."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ import csv
 import json
 import subprocess
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,26 +13,10 @@ import gymnasium as gym
 import numpy as np
 
 from armor_mav import observation as oc
+from training.config import EnvConfig, env_config
 
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 REPO = Path(__file__).resolve().parent.parent
 RUNS_DIR = REPO / "runs"
-
-
-def load_config(path_or_stage: str | Path) -> dict:
-    """A stage's TOML config: a path, or a stage name looked up in ``training/configs``."""
-    p = Path(path_or_stage)
-    if not p.suffix:
-        p = CONFIG_DIR / f"{path_or_stage}.toml"
-    if not p.is_file():
-        raise ValueError(f"config {p} does not exist")
-    with p.open("rb") as f:
-        try:
-            cfg = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise ValueError(f"config {p.name} is not valid TOML: {e}") from None
-    cfg["_path"] = str(p)
-    return cfg
 
 
 def git_revision() -> str:
@@ -46,22 +29,12 @@ def git_revision() -> str:
         return "unknown"
 
 
-def env_kwargs(env_cfg: dict) -> dict:
-    """Keyword arguments for ``armor/GoalReach-v0`` from a config's ``[env]`` table."""
-    kw = dict(env_cfg)
-    if "families" in kw:
-        kw["families"] = tuple(kw["families"])
-    for k in ("attack_start", "goal_distance"):
-        if k in kw:
-            kw[k] = tuple(kw[k])
-    return kw
-
-
-def make_env(env_cfg: dict, wrapper=None) -> gym.Env:
+def make_env(env: EnvConfig | dict, wrapper=None) -> gym.Env:
+    """``armor/GoalReach-v0`` from a config's [env] section (or a dict of the same keyword arguments)."""
     import training.env  # noqa: F401  (registers armor/GoalReach-v0)
 
-    env = gym.make("armor/GoalReach-v0", disable_env_checker=True, **env_kwargs(env_cfg))
-    return wrapper(env) if wrapper is not None else env
+    made = gym.make("armor/GoalReach-v0", disable_env_checker=True, **env_config(env).kwargs())
+    return wrapper(made) if wrapper is not None else made
 
 
 class TeacherObs(gym.ObservationWrapper):

@@ -1,5 +1,5 @@
 """Seeded mission evaluation: success at 5 m and 0.5 m, crash, and state drift against the same mission
-flown without attack (DESIGN.md's metrics).
+flown without attack (the metrics of docs/design.md).
 
 Mission k of seed S is the env reset with seed ``S + k``; its attack is drawn from its own generator
 (seeded by S, k and the attack's name) and forced onto the episode, so the mission - goal, start,
@@ -50,8 +50,15 @@ def mission_schedule(attack: str, seed: int, k: int, attack_start=(2.0, 10.0),
     return AttackSchedule(specs)
 
 
+# A flight's trace: per step the true position (m), attitude (deg) and velocity (m/s), 9 numbers.
+TRACE_POS = slice(0, 3)
+TRACE_ATT = slice(3, 6)  # roll, pitch, yaw
+TRACE_YAW = slice(5, 6)
+TRACE_VEL = slice(6, 9)
+
+
 def _state(env) -> np.ndarray:
-    """True position (m), attitude (deg) and velocity (m/s) of the vehicle, 9 numbers."""
+    """One step of a trace (``TRACE_*``) from the simulator's true state."""
     t = env.unwrapped.sim.truth
     return np.concatenate([t.pos, np.degrees(euler_from_matrix(t.rot)), t.vel])
 
@@ -59,15 +66,15 @@ def _state(env) -> np.ndarray:
 def quantity(trace: np.ndarray, sensor: str) -> np.ndarray:
     """The true physical quantity an attack on ``sensor`` corrupts, per step, from a :func:`_state` trace."""
     if sensor == "gps":
-        return trace[:, 0:3]
+        return trace[:, TRACE_POS]
     if sensor == "gyro":
-        return trace[:, 3:6]
+        return trace[:, TRACE_ATT]
     if sensor == "mag":
-        return trace[:, 5:6]
+        return trace[:, TRACE_YAW]
     if sensor == "flow":
-        return trace[:, 6:9]
+        return trace[:, TRACE_VEL]
     if sensor == "accel":
-        v = trace[:, 6:9]
+        v = trace[:, TRACE_VEL]
         return np.diff(v, axis=0, prepend=v[:1]) * oc.CONTROL_HZ
     raise ValueError(f"unknown sensor {sensor!r}")
 
@@ -85,7 +92,7 @@ class Flight:
     success_0p5m: bool
     crashed: bool
     final_distance: float
-    trace: np.ndarray  # [T, 9] true position, attitude (deg), velocity per step
+    trace: np.ndarray  # [T, 9] true position, attitude (deg), velocity per step (TRACE_*)
     active: np.ndarray  # [T] attack active at this step
     magnitude: float = 0.0
     actions: list = field(default_factory=list)

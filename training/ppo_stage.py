@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -14,10 +15,11 @@ from armor_mav import models
 from armor_mav import observation as oc
 from training import sb3_parts
 from training.common import AttackTag, Curve, ScaledObs, TeacherObs, Timer, make_env, plot_curve, write_json
+from training.config import EnvConfig, PpoStageConfig, TeacherConfig
 from training.rollout import run_episodes
 
 
-def _env_factory(env_cfg: dict, teacher: bool, extra: Callable | None):
+def _env_factory(env_cfg: EnvConfig, teacher: bool, extra: Callable | None):
     def make():
         env = make_env(env_cfg)
         if extra is not None:
@@ -27,36 +29,27 @@ def _env_factory(env_cfg: dict, teacher: bool, extra: Callable | None):
     return make
 
 
-def build_vec(cfg: dict, teacher: bool, extra: Callable | None = None):
-    vc = cfg.get("vec", {})
-    n = int(vc.get("n_envs", 2))
-    fns = [_env_factory(cfg["env"], teacher, extra) for _ in range(n)]
-    vec = SubprocVecEnv(fns) if vc.get("kind", "dummy") == "subproc" else DummyVecEnv(fns)
+def build_vec(cfg: PpoStageConfig, teacher: bool, extra: Callable | None = None):
+    fns = [_env_factory(cfg.env, teacher, extra) for _ in range(cfg.vec.n_envs)]
+    vec = SubprocVecEnv(fns) if cfg.vec.kind == "subproc" else DummyVecEnv(fns)
     return VecMonitor(vec)
 
 
-def ppo_kwargs(cfg: dict) -> dict:
-    p = cfg["ppo"]
-    keys = ("learning_rate", "n_steps", "batch_size", "n_epochs", "gamma", "gae_lambda", "clip_range",
-            "ent_coef", "vf_coef", "max_grad_norm")
-    return {k: p[k] for k in keys}
-
-
-def new_model(cfg: dict, vec, teacher: bool) -> PPO:
+def new_model(cfg: PpoStageConfig, vec, teacher: bool) -> PPO:
     if teacher:
-        sb3_parts.TeacherPolicy.aux_weights = dict(cfg["aux"])
+        sb3_parts.TeacherPolicy.aux_weights = asdict(cfg.aux)
     policy = sb3_parts.TeacherPolicy if teacher else "MlpPolicy"
-    return PPO(policy, vec, seed=int(cfg["seed"]), device="cpu", verbose=0,
-               policy_kwargs=sb3_parts.policy_kwargs(cfg["policy"], teacher), **ppo_kwargs(cfg))
+    return PPO(policy, vec, seed=cfg.seed, device="cpu", verbose=0,
+               policy_kwargs=sb3_parts.policy_kwargs(cfg.policy, teacher), **asdict(cfg.ppo))
 
 
-def train_ppo(cfg: dict, out: Path, teacher: bool, resume: bool = False, extra: Callable | None = None,
+def train_ppo(cfg: PpoStageConfig, out: Path, teacher: bool, resume: bool = False, extra: Callable | None = None,
               timesteps: int | None = None, model: PPO | None = None, curve: Curve | None = None,
               desc: str | None = None) -> tuple[PPO, Curve, float]:
     """Train (or continue) a PPO model up to ``timesteps`` total; returns model, curve, wall seconds."""
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
-    total = int(timesteps if timesteps is not None else cfg["timesteps"])
+    total = int(timesteps if timesteps is not None else cfg.timesteps)
     ckpt = out / "checkpoint.zip"
     curve = curve or Curve(out / "curve.csv")
     timer = Timer()
@@ -65,7 +58,7 @@ def train_ppo(cfg: dict, out: Path, teacher: bool, resume: bool = False, extra: 
         vec = build_vec(cfg, teacher, extra)
         if resume and ckpt.is_file():
             if teacher:
-                sb3_parts.TeacherPolicy.aux_weights = dict(cfg["aux"])
+                sb3_parts.TeacherPolicy.aux_weights = asdict(cfg.aux)
             model = PPO.load(ckpt, env=vec, device="cpu")
             print(f"resuming from {ckpt} at {model.num_timesteps} timesteps")
         else:
@@ -75,8 +68,7 @@ def train_ppo(cfg: dict, out: Path, teacher: bool, resume: bool = False, extra: 
             model = new_model(cfg, vec, teacher)
     remaining = total - model.num_timesteps
     if remaining > 0:
-        cb = sb3_parts.CurveCallback(curve, total, ckpt, int(cfg.get("checkpoint", {}).get("every", 0)),
-                                     desc=desc or cfg["name"])
+        cb = sb3_parts.CurveCallback(curve, total, ckpt, cfg.checkpoint.every, desc=desc or cfg.name)
         model.learn(remaining, callback=cb, reset_num_timesteps=fresh and model.num_timesteps == 0,
                     progress_bar=False)
         model.save(ckpt)
@@ -119,21 +111,19 @@ def obs_act(mods: dict) -> Callable[[np.ndarray, dict], np.ndarray]:
     return act
 
 
-def final_metrics(cfg: dict, mods: dict, teacher: bool, curve: Curve) -> dict:
+def final_metrics(cfg: PpoStageConfig, mods: dict, teacher: bool, curve: Curve) -> dict:
     """Last-episodes training reward and a short deterministic check in the training env."""
-    ev = cfg.get("final_eval", {"episodes": 6, "seed": 10_000})
     act = teacher_act(mods) if teacher else obs_act(mods)
-    res = run_episodes(act, cfg["env"], int(ev["episodes"]), int(ev["seed"]))
-    return {"train_reward_last20": curve.recent_mean(20), "check_" + "_".join(cfg["env"].get("families", ["all"])):
-            res}
+    res = run_episodes(act, cfg.env, cfg.final_eval.episodes, cfg.final_eval.seed)
+    return {"train_reward_last20": curve.recent_mean(20), "check_" + "_".join(cfg.env.families or ["all"]): res}
 
 
-def run_stage(cfg: dict, out: Path, teacher: bool, resume: bool = False) -> dict:
+def run_stage(cfg: PpoStageConfig | TeacherConfig, out: Path, teacher: bool, resume: bool = False) -> dict:
     """Train, export modules to ``out/model.pt`` (+ JSON), plot the curve; returns the record."""
     model, curve, wall = train_ppo(cfg, out, teacher, resume)
     mods = export(model, teacher)
     metrics = final_metrics(cfg, mods, teacher, curve)
-    plot_curve(curve.path, out / "curve.png", cfg["name"])
+    plot_curve(curve.path, out / "curve.png", cfg.name)
     record = {"timesteps": int(model.num_timesteps), "wall_time_s": round(wall, 1),
               "env_steps_per_s": round(int(model.num_timesteps) / max(wall, 1e-9), 1), "final_metrics": metrics}
     if teacher:

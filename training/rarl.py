@@ -1,6 +1,6 @@
 """RARL baseline: a PPO protagonist on raw O_t alternating with an attack-choosing adversary.
 
-The adversary is episodic (SpecGuard-style, notes section 1.4): at each reset it picks the attacked
+The adversary is episodic (SpecGuard-style; see docs/design.md): at each reset it picks the attacked
 sensor and the attack's magnitude and duration (squashed into the attack table's ranges); the other
 shape parameters are drawn at random by ``simulator.attacks.sample_attack``. Its reward is minus the
 protagonist's episode return (zero-sum). Phases alternate: the protagonist trains with PPO for
@@ -17,11 +17,13 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from armor_mav.observation import SENSORS
 from simulator.attacks import MAGNITUDE_RANGE, MAX_DURATION, AttackSchedule, sample_attack
 from training.common import Curve, plot_curve
+from training.config import RarlConfig
 from training.ppo_stage import export, final_metrics, train_ppo
 
-FAMILIES = ("gps", "gyro", "accel", "mag", "flow")
+FAMILIES = SENSORS  # the adversary attacks one sensor per episode, with that sensor's basic attack family
 
 
 class Adversary(torch.nn.Module):
@@ -38,16 +40,19 @@ class Adversary(torch.nn.Module):
         self.buffer: list[tuple[int, np.ndarray, float]] = []
 
     def choose(self) -> tuple[int, np.ndarray]:
+        """A draw: (index of the attacked sensor in FAMILIES, pre-squash (magnitude, duration))."""
         with torch.no_grad():
-            f = int(torch.distributions.Categorical(logits=self.logits).sample())
-            u = (self.mean[f] + torch.exp(self.log_std) * torch.randn(2)).numpy()
-        return f, u
+            family = int(torch.distributions.Categorical(logits=self.logits).sample())
+            raw = (self.mean[family] + torch.exp(self.log_std) * torch.randn(2)).numpy()
+        return family, raw
 
-    def schedule(self, f: int, u: np.ndarray, start: tuple[float, float], max_s: float | None) -> AttackSchedule:
-        fam = FAMILIES[f]
+    def schedule(self, family: int, raw: np.ndarray, start: tuple[float, float],
+                 max_s: float | None) -> AttackSchedule:
+        """The attack of a draw: magnitude and duration squashed into the attack table's ranges."""
+        fam = FAMILIES[family]
         spec = sample_attack(fam, self.rng, start, max_s)
         lo, hi = MAGNITUDE_RANGE[fam]
-        sig = 1.0 / (1.0 + np.exp(-u))
+        sig = 1.0 / (1.0 + np.exp(-raw))
         dur_hi = MAX_DURATION[fam] if max_s is None else min(max_s, MAX_DURATION[fam])
         return AttackSchedule([replace(spec, magnitude=float(lo + (hi - lo) * sig[0]),
                                        duration=float(dur_hi * (0.25 + 0.75 * sig[1])))])
@@ -105,16 +110,15 @@ class AdversaryAttacks(gym.Wrapper):
         return obs, r, term, trunc, info
 
 
-def run_rarl(cfg: dict, out: Path, resume: bool = False) -> dict:
-    ac = cfg["adversary"]
-    adv = Adversary(float(ac["lr"]), float(ac["ent_coef"]), int(cfg["seed"]))
-    start = tuple(cfg["env"].get("attack_start", (2.0, 10.0)))
-    max_s = cfg["env"].get("max_attack_s")
+def run_rarl(cfg: RarlConfig, out: Path, resume: bool = False) -> dict:
+    adv_cfg = cfg.adversary
+    adv = Adversary(adv_cfg.lr, adv_cfg.ent_coef, cfg.seed)
+    start, max_s = cfg.env.attack_start, cfg.env.max_attack_s
 
     def wrap(env):
-        return AdversaryAttacks(env, adv, float(ac["p_none"]), start, max_s)
+        return AdversaryAttacks(env, adv, adv_cfg.p_none, start, max_s)
 
-    total, iters = int(cfg["timesteps"]), int(cfg["iterations"])
+    total, iters = cfg.timesteps, cfg.iterations
     model, curve, wall, log = None, Curve(out / "curve.csv"), 0.0, []
     if not resume:
         curve.path.unlink(missing_ok=True)
@@ -124,10 +128,9 @@ def run_rarl(cfg: dict, out: Path, resume: bool = False) -> dict:
         model, curve, w = train_ppo(cfg, out, teacher=False, resume=resume and i == 0, extra=wrap,
                                     timesteps=target, model=model, curve=curve, desc=f"rarl {i + 1}/{iters}")
         wall += w
-        log.append(adv.update(int(ac["steps_per_phase"])))
+        log.append(adv.update(adv_cfg.steps_per_phase))
     mods = export(model, teacher=False)
-    cfg_eval = dict(cfg)
-    metrics = final_metrics(cfg_eval, mods, False, curve)
+    metrics = final_metrics(cfg, mods, False, curve)
     metrics["adversary_last"] = next((x for x in reversed(log) if x), {})
     plot_curve(curve.path, out / "curve.png", "RARL protagonist (episodes under adversary attacks)")
     record = {"timesteps": int(model.num_timesteps), "wall_time_s": round(wall, 1),

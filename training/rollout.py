@@ -7,17 +7,15 @@ from collections.abc import Callable
 import numpy as np
 
 from training.common import make_env
+from training.config import EnvConfig
 
 ActFn = Callable[[np.ndarray, dict], np.ndarray]
 
 
-def run_episodes(act: ActFn, env_cfg: dict, episodes: int, seed: int, reset: Callable[[], None] | None = None,
-                 attack=None) -> dict:
+def run_episodes(act: ActFn, env_cfg: EnvConfig | dict, episodes: int, seed: int,
+                 reset: Callable[[], None] | None = None) -> dict:
     """Mean return, success (5 m) and crash rate of ``act(obs, info)`` over ``episodes`` seeded episodes."""
-    cfg = dict(env_cfg)
-    if attack is not None:
-        cfg["attack"] = attack
-    env = make_env(cfg)
+    env = make_env(env_cfg)
     rets, succ, crash = [], [], []
     try:
         for k in range(episodes):

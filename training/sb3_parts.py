@@ -19,6 +19,7 @@ from tqdm import tqdm
 from armor_mav import models
 from armor_mav import observation as oc
 from training.common import Curve
+from training.config import PolicyConfig
 
 N_O, N_X = oc.OBS_DIM, oc.PRIV_DIM
 
@@ -123,17 +124,18 @@ def export_policy(sb3_policy: ActorCriticPolicy, in_dim: int) -> models.Policy:
     return p.eval()
 
 
-def policy_kwargs(cfg: dict, teacher: bool) -> dict:
-    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[cfg.get("activation", "tanh")]
-    kw = {"net_arch": {"pi": list(cfg["pi"]), "vf": list(cfg["vf"])}, "activation_fn": act,
-          "log_std_init": float(cfg.get("log_std_init", 0.0)), "ortho_init": bool(cfg.get("ortho_init", True))}
+def policy_kwargs(cfg: PolicyConfig, teacher: bool) -> dict:
+    """SB3's ``policy_kwargs`` from a config's [policy] (a TeacherPolicyConfig for stage I)."""
+    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[cfg.activation]
+    kw = {"net_arch": {"pi": list(cfg.pi), "vf": list(cfg.vf)}, "activation_fn": act,
+          "log_std_init": cfg.log_std_init, "ortho_init": cfg.ortho_init}
     if teacher:
         kw["features_extractor_class"] = TeacherExtractor
-        kw["features_extractor_kwargs"] = {"hidden": int(cfg["encoder_hidden"]), "latent": int(cfg["latent"]),
-                                           "corrected": bool(cfg.get("corrected_input", False))}
-    elif cfg.get("body_hidden"):
+        kw["features_extractor_kwargs"] = {"hidden": cfg.encoder_hidden, "latent": cfg.latent,
+                                           "corrected": cfg.corrected_input}
+    elif cfg.body_hidden:
         kw["features_extractor_class"] = ObsExtractor
-        kw["features_extractor_kwargs"] = {"hidden": int(cfg["body_hidden"]), "out": int(cfg["body_out"])}
+        kw["features_extractor_kwargs"] = {"hidden": cfg.body_hidden, "out": cfg.body_out}
     return kw
 
 

@@ -26,29 +26,34 @@ import torch
 from tqdm import tqdm
 
 from armor_mav import models
+from armor_mav import observation as oc
 from armor_mav.inference import NumpyStudent
-from armor_mav.observation import BIAS_SLICE
 from training.common import Curve, Timer, episode_attack_name, make_env, plot_curve, write_json
+from training.config import StudentConfig, StudentStageConfig, StudentTrainConfig
 
-BIAS_START = BIAS_SLICE.start  # X_t's bias block starts with the GPS position offset (3)
+_GPS = oc.SENSOR_MASK_SLICE.start + oc.SENSORS.index("gps")
+GPS_ATTACKED = slice(_GPS, _GPS + 1)  # X_t's sensor-mask entry for GPS
+# The per-step arrays of a stored flight (and of a training batch).
+EPISODE_KEYS = ("obs", "priv", "label", "prev_act", "true")
 
 
 def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, noise: float,
             rng: np.random.Generator, seed: int, bar: tqdm, curve: Curve, t0: int) -> tuple[list[dict], float, int]:
     """Fly ``episodes`` flights; returns the episodes, the on-policy latent error and the step count."""
-    mem = NumpyStudent(student)  # the deployed single-step path, a copy of the current weights
+    deployed = NumpyStudent(student)  # the deployed single-step path, a copy of the current weights
     data, err, n_err, steps = [], 0.0, 0, 0
     for k in range(episodes):
         obs, info = env.reset(seed=seed + k)
-        mem.reset()
+        deployed.reset()
         tag = episode_attack_name(env)
-        obs_l, X, Y, P, T = [obs], [info["privileged"]], [info["attack_label"]], [np.zeros(3)], [info["true_obs"]]
+        flight = {"obs": [obs], "priv": [info["privileged"]], "label": [info["attack_label"]],
+                  "prev_act": [np.zeros(3)], "true": [info["true_obs"]]}
         prev_a = np.zeros(3, np.float32)
         total, done = 0.0, False
         while not done:
             with torch.no_grad():
                 l_bar = teacher(models.scale_state(models.as_tensor(obs), models.as_tensor(info["privileged"])))
-                l_stu = torch.from_numpy(mem.step(obs, prev_a)["features"])
+                l_stu = torch.from_numpy(deployed.step(obs, prev_a)["features"])
                 err += float(torch.sum((l_stu - l_bar) ** 2))
                 n_err += 1
                 a = policy(l_bar if teacher_drives else l_stu).numpy()
@@ -59,28 +64,24 @@ def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, 
             steps += 1
             done = term or trunc
             if not done:
-                obs_l.append(obs)
-                X.append(info["privileged"])
-                Y.append(info["attack_label"])
-                P.append(a)
-                T.append(info["true_obs"])
-        bar.update(len(obs_l))
-        curve.add(t0 + steps, total, len(obs_l), tag)
-        data.append({"obs": np.array(obs_l, np.float32), "priv": np.array(X, np.float32),
-                     "label": np.array(Y, np.float32), "prev_act": np.array(P, np.float32),
-                     "true": np.array(T, np.float32)})
+                for key, value in zip(EPISODE_KEYS, (obs, info["privileged"], info["attack_label"], a,
+                                                     info["true_obs"])):
+                    flight[key].append(value)
+        n = len(flight["obs"])
+        bar.update(n)
+        curve.add(t0 + steps, total, n, tag)
+        data.append({key: np.array(flight[key], np.float32) for key in EPISODE_KEYS})
     return data, err / max(n_err, 1), steps
 
 
 def _batch(eps: list[dict]) -> dict[str, torch.Tensor]:
     T = max(len(e["obs"]) for e in eps)
     B = len(eps)
-    keys = ("obs", "priv", "label", "prev_act", "true")
-    out = {k: torch.zeros(B, T, eps[0][k].shape[1]) for k in keys}
+    out = {k: torch.zeros(B, T, eps[0][k].shape[1]) for k in EPISODE_KEYS}
     mask = torch.zeros(B, T)
     for i, e in enumerate(eps):
         n = len(e["obs"])
-        for k in keys:
+        for k in EPISODE_KEYS:
             out[k][i, :n] = torch.from_numpy(e[k])
         mask[i, :n] = 1.0
     out["mask"] = mask
@@ -98,12 +99,13 @@ def latent_error(buffer: list[dict], teacher, student) -> float:
     return float((err * b["mask"]).sum() / b["mask"].sum())
 
 
-def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: np.random.Generator) -> dict:
+def train_on(buffer: list[dict], teacher, student, policy, opt, tc: StudentTrainConfig,
+             rng: np.random.Generator) -> dict:
     """A few epochs of Eq. 3 over the buffer; returns the mean loss terms of the last epoch."""
-    w = tc["weights"]
-    B, chunk = int(tc["batch_episodes"]), int(tc["tbptt"])
+    w = tc.weights
+    B, chunk = tc.batch_episodes, tc.tbptt
     logs: dict[str, list[float]] = {}
-    for _ in range(int(tc["epochs_per_iter"])):
+    for _ in range(tc.epochs_per_iter):
         logs = {k: [] for k in ("latent", "action", "attack", "recon")}
         order = rng.permutation(len(buffer))
         for i in range(0, len(order), B):
@@ -128,55 +130,61 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: dict, rng: n
                 att = (torch.nn.functional.binary_cross_entropy_with_logits(
                     out["attack"], b["label"][:, sl], reduction="none").mean(-1) * m).sum() / n
                 rec = (((out["recon"] - models.scale_obs(b["true"][:, sl])) ** 2).mean(-1) * m).sum() / n
-                loss = w["latent"] * lat + w["action"] * act + w["attack"] * att + w["recon"] * rec
+                loss = w.latent * lat + w.action * act + w.attack * att + w.recon * rec
                 terms = {"latent": lat, "action": act, "attack": att, "recon": rec}
                 if "priv" in out:  # TrackingStudent: its estimate of X_t, the GPS offset weighted apart
                     err = (out["priv"] - b["priv"][:, sl] / models.PRIV_SCALE_T) ** 2
-                    kb = BIAS_START
                     if "offset" in out:  # gated X_hat: train the running sum behind the gate as well
-                        off_err = (out["offset"] - b["priv"][:, sl, kb:kb + 3] / models.OBS_SCALE_T[:3]) ** 2
-                        terms["offset"] = ((err[..., kb:kb + 3] + off_err).mean(-1) * m).sum() / n
+                        true_offset = b["priv"][:, sl, oc.BIAS_POS_SLICE] / models.OBS_SCALE_T[oc.OBS_POS]
+                        off_err = (out["offset"] - true_offset) ** 2
+                        terms["offset"] = ((err[..., oc.BIAS_POS_SLICE] + off_err).mean(-1) * m).sum() / n
                     else:
-                        terms["offset"] = (err[..., kb:kb + 3].mean(-1) * m).sum() / n
-                    terms["vel_offset"] = (err[..., kb + 3:kb + 6].mean(-1) * m).sum() / n
-                    if "gps_vel" in out:  # target: the velocity offset while GPS is attacked (sensor mask 0)
+                        terms["offset"] = (err[..., oc.BIAS_POS_SLICE].mean(-1) * m).sum() / n
+                    terms["vel_offset"] = (err[..., oc.BIAS_VEL_SLICE].mean(-1) * m).sum() / n
+                    if "gps_vel" in out:  # target: the velocity offset while GPS is attacked
                         pr = b["priv"][:, sl]
-                        target = pr[..., kb + 3:kb + 6] * pr[..., 0:1] / models.OBS_SCALE_T[3:6]
+                        target = pr[..., oc.BIAS_VEL_SLICE] * pr[..., GPS_ATTACKED] / models.OBS_SCALE_T[oc.OBS_VEL]
                         terms["gps_vel"] = (((out["gps_vel"] - target) ** 2).mean(-1) * m).sum() / n
                     terms["priv"] = (err.mean(-1) * m).sum() / n
                     extra = ("offset", "vel_offset", "priv", "gps_vel")
-                    loss = loss + sum(w.get(key, 0.0) * terms[key] for key in extra if key in terms)
+                    loss = loss + sum(getattr(w, key) * terms[key] for key in extra if key in terms)
                 opt.zero_grad()
                 loss.backward()
-                torch.nn.utils.clip_grad_norm_(student.parameters(), float(tc["grad_clip"]))
+                torch.nn.utils.clip_grad_norm_(student.parameters(), tc.grad_clip)
                 opt.step()
                 for k, v in terms.items():
                     logs.setdefault(k, []).append(float(v.detach()))
     return {k: float(np.mean(v)) for k, v in logs.items() if v}
 
 
-def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) -> dict:
+def new_student(sc: StudentConfig, teacher: models.TeacherVAE) -> models.StudentLSTM | models.TrackingStudent:
+    """A fresh student network of the config's kind, sized to the teacher (a tracking student gets a
+    frozen copy of the teacher's encoder)."""
+    if sc.kind == "lstm":
+        return models.StudentLSTM(hidden=sc.hidden, latent=teacher.latent, delta_gain=sc.delta_gain,
+                                  use_action=sc.use_action)
+    if not teacher.corrected:
+        raise ValueError("a tracking student reads its latent through the teacher's encoder on (O_t, X_hat): "
+                         "it needs a teacher trained with corrected_input = true")
+    student = models.TrackingStudent(hidden=sc.hidden, latent=teacher.latent, delta_gain=sc.delta_gain,
+                                     teacher_hidden=teacher.hidden, lagged_actions=sc.lagged_actions,
+                                     gps_velocity=sc.gps_velocity, attack_gate=sc.attack_gate)
+    student.teacher.load_state_dict(teacher.state_dict())  # frozen copy: the latent is read through it
+    return student
+
+
+def run_student(cfg: StudentStageConfig, out: Path, teacher_mods: dict, resume: bool = False) -> dict:
     """Train the student; writes ``out/student.pt`` checkpoints, curve and latent-error log."""
     torch.set_num_threads(1)
-    torch.manual_seed(int(cfg["seed"]))
-    rng = np.random.default_rng(int(cfg["seed"]))
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
     out.mkdir(parents=True, exist_ok=True)
     teacher, policy = teacher_mods["teacher"].eval(), teacher_mods["policy"].eval()
     for p in list(teacher.parameters()) + list(policy.parameters()):
         p.requires_grad_(False)
-    sc, tc = cfg["student"], cfg["train"]
-    if sc.get("kind", "lstm") == "tracking":
-        if not teacher.corrected:
-            raise ValueError("a tracking student reads its latent through the teacher's encoder on (O_t, X_hat): "
-                             "it needs a teacher trained with corrected_input = true")
-        student = models.TrackingStudent(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]), teacher.hidden,
-                                         bool(sc.get("integrate_velocity", False)), int(sc.get("action_lags", 0)),
-                                         bool(sc.get("gps_velocity", False)), bool(sc.get("attack_gate", False)))
-        student.teacher.load_state_dict(teacher.state_dict())  # frozen copy: the latent is read through it
-    else:
-        student = models.StudentLSTM(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]),
-                                     bool(sc.get("use_action", False)))
-    opt = torch.optim.Adam([p for p in student.parameters() if p.requires_grad], lr=float(tc["lr"]))
+    tc = cfg.train
+    student = new_student(cfg.student, teacher)
+    opt = torch.optim.Adam([p for p in student.parameters() if p.requires_grad], lr=tc.lr)
     ckpt = out / "student_checkpoint.pt"
     start, history, steps, buffer, logs = 0, [], 0, [], {}
     curve = Curve(out / "curve.csv")
@@ -191,11 +199,11 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
     else:
         curve.path.unlink(missing_ok=True)
         curve = Curve(out / "curve.csv")
-    env = make_env(cfg["env"])
-    iters, per, n_val = int(cfg["iterations"]), int(cfg["episodes_per_iter"]), int(cfg.get("val_episodes", 4))
+    env = make_env(cfg.env)
+    iters, per, n_val = cfg.iterations, cfg.episodes_per_iter, cfg.val_episodes
     timer = Timer()
-    bar = tqdm(total=(iters * per + n_val) * int(cfg["env"]["episode_s"] * 30), initial=steps,
-               desc=cfg["name"] + " (student)", unit="step", mininterval=5.0)
+    bar = tqdm(total=(iters * per + n_val) * int(cfg.env.episode_s * oc.CONTROL_HZ), initial=steps,
+               desc=cfg.name + " (student)", unit="step", mininterval=5.0)
     try:
         # held-out flights (teacher-driven, fixed seeds) on which the latent error is tracked
         val, _, _ = collect(env, teacher, student, policy, n_val, True, 0.0, rng, 9_000_000, bar,
@@ -203,11 +211,11 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
         untrained = latent_error(val, teacher, student)  # this run's starting point (resumed: the checkpoint)
         loss_log: list[dict] = []
         for it in range(start, iters):
-            drives = it < int(cfg.get("teacher_drives_iters", 1))
-            data, err, n = collect(env, teacher, student, policy, per, drives, float(cfg["action_noise"]), rng,
-                                   int(cfg["seed"]) * 100_000 + it * per, bar, curve, steps)
+            drives = it < cfg.teacher_drives_iters
+            data, err, n = collect(env, teacher, student, policy, per, drives, cfg.action_noise, rng,
+                                   cfg.seed * 100_000 + it * per, bar, curve, steps)
             steps += n
-            buffer = (buffer + data)[-int(tc["buffer_episodes"]):]
+            buffer = (buffer + data)[-tc.buffer_episodes:]
             logs = train_on(buffer, teacher, student, policy, opt, tc, rng)
             loss_log.append({k: round(v, 5) for k, v in logs.items()})
             v_err = latent_error(val, teacher, student)
@@ -219,7 +227,7 @@ def run_student(cfg: dict, out: Path, teacher_mods: dict, resume: bool = False) 
     finally:
         bar.close()
         env.close()
-    plot_curve(curve.path, out / "curve.png", cfg["name"] + " student (DAgger rollouts)")
+    plot_curve(curve.path, out / "curve.png", cfg.name + " student (DAgger rollouts)")
     record = {"timesteps": steps, "wall_time_s": round(timer.elapsed, 1),
               "env_steps_per_s": round(steps / max(timer.elapsed, 1e-9), 1),
               "latent_error_at_start": round(untrained, 4),

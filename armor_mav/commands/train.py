@@ -6,6 +6,7 @@ import argparse
 import sys
 
 STAGES = ("teacher", "student", "baseline-rl", "rarl", "hrp", "zs-gps", "zs-gyro")
+WITH_ITERATIONS = ("student", "rarl", "zs-gps", "zs-gyro")  # the stages whose config has ``iterations``
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -16,7 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--config", help="TOML config (default: training/configs/STAGE.toml)")
     t.add_argument("--runs", help="output folder for runs (default: ./runs in the repository)")
     t.add_argument("--timesteps", type=int, help="override the config's training budget (env steps)")
-    t.add_argument("--iterations", type=int, help="student stages: DAgger iterations (overrides the config)")
+    t.add_argument("--iterations", type=int,
+                   help="student and zero-shot stages: DAgger iterations; rarl: protagonist/adversary alternations "
+                        "(overrides the config)")
     t.add_argument("--resume", action="store_true", help="continue from the run's last checkpoint")
     t.add_argument("--ship", action="store_true", help="copy the result into armor_mav/weights/")
     t.add_argument("--weights-dir", help="where --ship writes (default: the package's weights folder)")
@@ -32,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--timesteps must be positive, got {args.timesteps}")
     if args.iterations is not None and args.iterations <= 0:
         raise UserError(f"--iterations must be positive, got {args.iterations}")
+    if args.iterations is not None and args.stage not in WITH_ITERATIONS:
+        raise UserError(f"--iterations applies to {', '.join(WITH_ITERATIONS)}, not {args.stage}")
     from training import stages
 
     command = "armor-mav " + " ".join(sys.argv[1:])  # recorded in the weights' JSON record
