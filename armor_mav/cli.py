@@ -5,9 +5,14 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+import re
 import sys
 
 from armor_mav import __version__, commands
+
+# A value argparse would take for an option because it starts with '-': a list of numbers, e.g. -5,3,-4.
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_DASH_NUMBERS = re.compile(rf"^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?:,{_NUMBER})*$")
 
 
 class UserError(Exception):
@@ -23,9 +28,48 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _value_options(parser: argparse.ArgumentParser) -> dict[str, set[str]]:
+    """Per sub-command, its options that take exactly one value."""
+    out: dict[str, set[str]] = {}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sp in action.choices.items():
+                out[name] = {s for a in sp._actions if a.option_strings and a.nargs is None for s in a.option_strings}
+    return out
+
+
+def join_dash_values(argv: list[str], value_options: dict[str, set[str]]) -> list[str]:
+    """``--goal -5,3,-4`` -> ``--goal=-5,3,-4``: argparse takes a value that starts with '-' (and is not a
+    single number) for an option and refuses it, so a negative first component needs the ``=`` form."""
+    out: list[str] = []
+    opts: set[str] = set()
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":
+            out += argv[i:]
+            break
+        if not opts and tok in value_options:
+            opts = value_options[tok]
+        if tok in opts and i + 1 < len(argv) and _DASH_NUMBERS.match(argv[i + 1]):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
+def parse_args(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> argparse.Namespace:
+    """Parse the command line as users type it (see :func:`join_dash_values`)."""
+    parser = parser or build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    return parser.parse_args(join_dash_values(argv, _value_options(parser)))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(argv, parser)
     if not getattr(args, "func", None):
         parser.print_help()
         return 0

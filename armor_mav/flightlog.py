@@ -1,11 +1,13 @@
 """MCAP flight logs: write one file per flight, read it back even when it was cut short.
 
 Every payload is JSON (message encoding ``json``, schema encoding ``jsonschema``) so a log
-is greppable and opens in Foxglove without extra plugins. Topics:
+is greppable and opens in Foxglove without extra plugins. The daemon's own topics (``/armor/*``,
+``/sim/ground_truth``) are defined, with their schemas, in :mod:`armor_mav.daemon.records`. Topics:
 
     /mavlink/rx/<NAME>, /mavlink/tx/<NAME>   every MAVLink message received / sent, decoded
     /armor/tick                              one record per control tick (O_t, action, latent ...)
     /armor/state, /armor/safety, /armor/alert  daemon phase changes, safety holds, attack alerts
+    /armor/timesync                          clock offset to the autopilot
     /sim/ground_truth                        simulation truth (NED) when the SITL sends it
     /foxglove/pose, /foxglove/pose_true      foxglove.PoseInFrame in frame ``map`` (ENU)
     /foxglove/setpoint, /foxglove/goal       foxglove.PoseInFrame: the setpoint sent, the current goal
@@ -34,6 +36,9 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+
+from armor_mav.daemon.records import SCHEMAS as RECORD_SCHEMAS
+from armor_mav.daemon.records import Record
 
 # --------------------------------------------------------------------------- schemas
 _NUM = {"type": "number"}
@@ -138,6 +143,21 @@ def flight_filename(sysid: int, t: float | None = None) -> str:
     return time.strftime("armor-%Y%m%dT%H%M%SZ", time.gmtime(time.time() if t is None else t)) + f"-sys{sysid}.mcap"
 
 
+def new_flight_path(log_dir: str | Path, sysid: int) -> Path:
+    """A path for a new flight in ``log_dir`` that no file has yet (``-1``, ``-2`` ... appended if needed)."""
+    name = flight_filename(sysid)
+    path, n = Path(log_dir) / name, 1
+    while path.exists():
+        path = Path(log_dir) / name.replace(".mcap", f"-{n}.mcap")
+        n += 1
+    return path
+
+
+def mavlink_topic(direction: str, name: str) -> str:
+    """``/mavlink/rx/NAME`` or ``/mavlink/tx/NAME``."""
+    return f"/mavlink/{direction}/{name}"
+
+
 # --------------------------------------------------------------------------- writer
 class FlightLog:
     """Writes one flight; call :meth:`close` at the end (a crash still leaves a readable file)."""
@@ -180,8 +200,12 @@ class FlightLog:
         if self.closed:
             return
         if schema_name is None:
-            schema_name = FOXGLOVE_TOPICS.get(topic) or "armor" + topic.replace("/", ".")
-            schema = schema or FOXGLOVE_SCHEMAS.get(schema_name)
+            if topic in RECORD_SCHEMAS:
+                schema_name, known = RECORD_SCHEMAS[topic]
+            else:
+                schema_name = FOXGLOVE_TOPICS.get(topic) or "armor" + topic.replace("/", ".")
+                known = FOXGLOVE_SCHEMAS.get(schema_name)
+            schema = schema or known
         cid = self._channel(topic, schema_name, schema)
         t = time.time_ns() if t_ns is None else t_ns
         seq = self._seq.get(cid, 0)
@@ -217,6 +241,10 @@ class FlightLog:
         self.closed = True
 
     # ----------------------------------------------------------- typed helpers
+    def record(self, rec: Record, t_ns: int | None = None) -> None:
+        """Log one of the daemon's typed records on its topic."""
+        self.write(rec.TOPIC, rec.payload(), t_ns)
+
     def mavlink(self, direction: str, msg: Any, t_ns: int | None = None) -> None:
         """Log a pymavlink message decoded as JSON on /mavlink/{rx,tx}/NAME."""
         name = msg.get_type()
@@ -225,7 +253,7 @@ class FlightLog:
             d["_src"] = [msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq()]
         except (AttributeError, TypeError):
             pass
-        topic = f"/mavlink/{direction}/{name}"
+        topic = mavlink_topic(direction, name)
         schema = None if topic in self._channels else _mavlink_schema(msg) if hasattr(msg, "fieldnames") else None
         self.write(topic, d, t_ns, schema_name=f"mavlink.{name}", schema=schema)
 
@@ -281,9 +309,6 @@ class FlightData:
 
     def on(self, topic: str) -> list[LoggedMessage]:
         return [m for m in self.messages if m.topic == topic]
-
-    def prefixed(self, prefix: str) -> list[LoggedMessage]:
-        return [m for m in self.messages if m.topic.startswith(prefix)]
 
 
 def _meta_value(v: str) -> Any:

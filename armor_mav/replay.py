@@ -13,7 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from armor_mav.flightlog import FlightData, read_flight
+from armor_mav.daemon.records import AlertRecord, GroundTruthRecord, SafetyRecord, StateRecord, TickRecord
+from armor_mav.flightlog import FlightData, mavlink_topic, read_flight
 
 DETECT_SLACK_S = 2.0  # an alert this long after an attack's announced end still counts as detecting it
 PATH_STEP_M = 0.25
@@ -35,7 +36,7 @@ class Flight:
     obs: np.ndarray  # (n, 12)
     action: np.ndarray  # (n, 3)
     reset: np.ndarray  # (n,) bool, controller reset before this tick
-    ticks: list[dict]
+    ticks: list[dict]  # the /armor/tick payloads (TickRecord fields plus the controller's info)
     truth_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     truth_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     clock: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros(0), np.zeros(0)))
@@ -66,28 +67,30 @@ def path_length(points: np.ndarray, step: float = PATH_STEP_M) -> float:
     return total + float(np.linalg.norm(pts[-1] - anchor))
 
 
-REPLAY_TOPICS = {"/armor/tick", "/armor/alert", "/armor/state", "/armor/safety", "/sim/ground_truth",
-                 "/mavlink/rx/LOCAL_POSITION_NED", "/mavlink/rx/STATUSTEXT", "/mavlink/tx/STATUSTEXT"}
+RX_LOCAL = mavlink_topic("rx", "LOCAL_POSITION_NED")
+RX_STATUSTEXT = mavlink_topic("rx", "STATUSTEXT")
+REPLAY_TOPICS = {TickRecord.TOPIC, AlertRecord.TOPIC, StateRecord.TOPIC, SafetyRecord.TOPIC, GroundTruthRecord.TOPIC,
+                 RX_LOCAL, RX_STATUSTEXT, mavlink_topic("tx", "STATUSTEXT")}
 
 
 def load(path: str | Path) -> Flight:
     fd = read_flight(path, REPLAY_TOPICS)
-    ticks = [m.data for m in fd.on("/armor/tick")]
+    ticks = [m.data for m in fd.on(TickRecord.TOPIC)]
     n = len(ticks)
 
     def col(key: str, width: int) -> np.ndarray:
         return np.array([_arr(r.get(key) or [None] * width) for r in ticks]).reshape(n, width)
 
-    lps = fd.on("/mavlink/rx/LOCAL_POSITION_NED")
+    lps = fd.on(RX_LOCAL)
     clock = (np.array([m.log_time for m in lps], dtype=float),
              np.array([m.data["time_boot_ms"] / 1000.0 for m in lps], dtype=float))
     fl = Flight(fd, np.array([r["t_boot"] for r in ticks], dtype=float), col("pos", 3), col("goal", 3),
                 col("obs", 12), col("action", 3), np.array([bool(r.get("reset")) for r in ticks]), ticks,
                 clock=clock)
-    truth = fd.on("/sim/ground_truth")
+    truth = fd.on(GroundTruthRecord.TOPIC)
     if truth:
         fl.truth_t = np.array([fl.to_boot(m.log_time) for m in truth])
-        fl.truth_pos = np.array([_arr(m.data["pos"]) for m in truth])
+        fl.truth_pos = np.array([_arr(GroundTruthRecord.from_payload(m.data).pos) for m in truth])
     return fl
 
 
@@ -95,7 +98,7 @@ def attack_windows(fl: Flight) -> list[dict]:
     """Attack windows the SITL announced (STATUSTEXT ``ATTACK START ...`` / ``ATTACK END ...``)."""
     out: list[dict] = []
     open_: dict[str, dict] = {}
-    for m in fl.data.on("/mavlink/rx/STATUSTEXT"):
+    for m in fl.data.on(RX_STATUSTEXT):
         text = str(m.data.get("text", "")).strip("\0 ")
         words = text.split()
         if len(words) < 3 or words[0] != "ATTACK":
@@ -111,7 +114,14 @@ def attack_windows(fl: Flight) -> list[dict]:
 
 
 def alerts(fl: Flight) -> list[dict]:
-    return [dict(m.data, t_boot=m.data.get("t_boot", fl.to_boot(m.log_time))) for m in fl.data.on("/armor/alert")]
+    """The logged alerts (AlertRecord payloads), each with its autopilot time ``t_boot``."""
+    out = []
+    for m in fl.data.on(AlertRecord.TOPIC):
+        a = AlertRecord.from_payload(m.data)
+        if a.t_boot is None:
+            a.t_boot = fl.to_boot(m.log_time)
+        out.append(a.payload())
+    return out
 
 
 def summarize(fl: Flight) -> dict[str, Any]:

@@ -25,15 +25,17 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 from tqdm import tqdm
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from armor_mav.daemon.controller import fast_act, load  # noqa: E402
-from armor_mav.daemon.link import Link, parse_url  # noqa: E402
-from armor_mav.daemon.service import ACTIVE, Daemon, DaemonConfig, realtime_priority  # noqa: E402
+from armor_mav.daemon.config import DaemonConfig  # noqa: E402
+from armor_mav.daemon.connection import MavlinkConnection, parse_url  # noqa: E402
+from armor_mav.daemon.controller_adapter import fast_act, load  # noqa: E402
+from armor_mav.daemon.phases import ACTIVE  # noqa: E402
+from armor_mav.daemon.sender import position_target  # noqa: E402
+from armor_mav.daemon.service import Daemon, realtime_priority  # noqa: E402
 from armor_mav.launcher import SitlProcess  # noqa: E402
 from armor_mav.observation import CONTROL_HZ, HISTORY_LEN  # noqa: E402
 
@@ -52,10 +54,6 @@ def pct(x) -> tuple[float, float]:
 
 
 # SET_POSITION_TARGET_LOCAL_NED carrying a position only (velocity, acceleration and yaw rate ignored)
-POSITION_ONLY = (mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                 | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-                 | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-                 | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
 def pin(core: int) -> str:
@@ -70,12 +68,11 @@ def ref_send(n: int) -> list[float]:
     """Bare pymavlink encode + send to a receiver process, at the control rate."""
     rx = subprocess.Popen([sys.executable, "-c", RECEIVER], stdout=subprocess.PIPE, text=True)
     port = int(rx.stdout.readline())
-    link = Link(parse_url(f"udpout:127.0.0.1:{port}"))
+    link = MavlinkConnection(parse_url(f"udpout:127.0.0.1:{port}"))
     out = []
     for i in tqdm(range(n), desc="reference: encode+send", leave=False):
         t = time.perf_counter()
-        link.send(link.mav.set_position_target_local_ned_encode(i, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, POSITION_ONLY,
-                                                                1.0, 2.0, -3.0, 0, 0, 0, 0, 0, 0, 0.0, 0))
+        link.send(position_target(link.mav, i, 1, np.array([1.0, 2.0, -3.0])))
         out.append((time.perf_counter() - t) * 1e6)
         time.sleep(1.0 / CONTROL_HZ)
     link.close()

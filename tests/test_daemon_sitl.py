@@ -23,7 +23,9 @@ from armor_mav.flightlog import read_flight
 
 OFFBOARD = 6 << 16
 HOLD = (4 << 16) | (3 << 24)
+LAND = (4 << 16) | (6 << 24)
 POSCTL = 3 << 16
+QUAD, PX4_AP, STATE_ACTIVE = mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_STATE_ACTIVE
 
 
 class Daemon:
@@ -69,14 +71,15 @@ def _garbage(port: int, stop: threading.Event, sent: list[int]) -> None:
     stranger = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     while not stop.is_set():
-        hb = mav.heartbeat_encode(2, 12, 0, HOLD, 4).pack(mav)
+        hb = mav.heartbeat_encode(QUAD, PX4_AP, 0, HOLD, STATE_ACTIVE).pack(mav)
         lp = mav.local_position_ned_encode(1, 1e30, float("nan"), -5, 0, 0, 0).pack(mav)
         frames = [bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))),
                   rng.randbytes(20000),  # oversized
                   hb[: rng.randint(1, len(hb) - 1)],  # truncated
-                  bytes([0xFD, 255, 0, 0, 0, 1, 1, 30, 0, 0]) + bytes(255),  # bad length / crc
+                  bytes([mavlink.PROTOCOL_MARKER_V2, 255, 0, 0, 0, 1, 1, mavlink.MAVLINK_MSG_ID_ATTITUDE, 0, 0])
+                  + bytes(255),  # bad length / crc
                   bytes(b ^ 0x5A if i > 9 else b for i, b in enumerate(lp)),  # corrupted payload
-                  stranger.heartbeat_encode(2, 12, 0, POSCTL, 4).pack(stranger),  # valid, another system
+                  stranger.heartbeat_encode(QUAD, PX4_AP, 0, POSCTL, STATE_ACTIVE).pack(stranger),  # another system
                   ]
         for f in frames:
             s.sendto(f, ("127.0.0.1", port))
@@ -135,7 +138,7 @@ def test_pid_flies_to_goal_through_garbage_and_logs(tmp_path):
     assert s["final_error_true_m"] < 1.5, s
     assert s["final_error_est_m"] < 1.0, s
     assert s["path_length_m"] > 8.0
-    from armor_mav.daemon.controller import load
+    from armor_mav.daemon.controller_adapter import load
 
     r = replay.rerun(fl, load("pid"))
     assert r["exact"] and r["ticks"] == s["ticks"] > 30
@@ -163,7 +166,7 @@ def test_pilot_takeover_kill9_and_link_loss(tmp_path):
         assert "yielded" in states and "handback" not in states
 
         # 2. kill -9 in flight: PX4's offboard-loss failsafe puts the vehicle in HOLD
-        d2 = Daemon(sitl, tmp_path, "--controller", "pid", "--goal=-30,0,-6", name="kill")
+        d2 = Daemon(sitl, tmp_path, "--controller", "pid", "--goal", "-30,0,-6", name="kill")
         assert _wait_mode(gcs, OFFBOARD, 30), d2.text()
         time.sleep(0.5)
         os.kill(d2.proc.pid, signal.SIGKILL)
@@ -233,7 +236,7 @@ def test_sigterm_over_tcp_hands_back_in_land(tmp_path):
         assert _wait_mode(gcs, OFFBOARD, 40), d.text()
         d.proc.send_signal(signal.SIGTERM)
         assert d.wait(10) == 0, d.text()
-        assert _wait_mode(gcs, (4 << 16) | (6 << 24), 3)
+        assert _wait_mode(gcs, LAND, 3)
         assert "stopped by SIGTERM" in d.text()
     finally:
         stop.set()
@@ -346,7 +349,7 @@ def test_armor_flies_to_goal_and_replays_exactly(tmp_path):
     s = replay.summarize(fl)
     assert s["final_error_true_m"] < 1.5, s
     assert {"mu", "sigma", "attack_probs"} <= set(fl.ticks[-1]) and len(fl.ticks[-1]["mu"]) == 20
-    from armor_mav.daemon.controller import load
+    from armor_mav.daemon.controller_adapter import load
 
     r = replay.rerun(fl, load("armor"))
     assert r["exact"], r
@@ -356,7 +359,7 @@ class _StallingPid:
     """pid that stalls once for 1.5 s, as a controller stuck in a slow forward pass would."""
 
     def __init__(self, stall_at: int) -> None:
-        from armor_mav.daemon.controller import load
+        from armor_mav.daemon.controller_adapter import load
 
         self.inner, self.n, self.stall_at = load("pid"), 0, stall_at
 
@@ -374,9 +377,9 @@ def test_a_stalled_controller_is_covered_by_hold_setpoints(tmp_path):
     """The hold-guard thread keeps PX4 in OFFBOARD on hold setpoints while the controller is stuck."""
     import asyncio
 
-    from armor_mav.daemon.link import parse_url
+    from armor_mav.daemon.config import DaemonConfig
+    from armor_mav.daemon.connection import parse_url
     from armor_mav.daemon.service import Daemon as Service
-    from armor_mav.daemon.service import DaemonConfig
 
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--seed", "7")
     gcs = sitl.connect("gcs", source_system=255, source_component=190)

@@ -13,10 +13,15 @@ from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import free_udp_ports
 
 from armor_mav.daemon.alerts import AlertConfig, AttackDetector
-from armor_mav.daemon.link import PX4, mode_name, parse_url
+from armor_mav.daemon.autopilot_modes import PX4, mode_name
+from armor_mav.daemon.config import DaemonConfig
+from armor_mav.daemon.connection import parse_url
+from armor_mav.daemon.phases import EXIT_REFUSED
 from armor_mav.daemon.safety import SafetyConfig, SafetyLayer
-from armor_mav.daemon.service import EXIT_REFUSED, Daemon, DaemonConfig
+from armor_mav.daemon.service import Daemon
 from armor_mav.flightlog import read_flight
+
+QUAD, PX4_AP, STATE_ACTIVE = mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_STATE_ACTIVE
 
 
 @pytest.mark.parametrize("url, device", [
@@ -100,8 +105,9 @@ def test_identity_timesync_and_discovery(tmp_path):
     def autopilot() -> None:
         gcs = mavlink.MAVLink(ap, srcSystem=255, srcComponent=190)
         while not stop.is_set():
-            gcs.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)  # not an autopilot
-            ap.mav.heartbeat_send(2, mavlink.MAV_AUTOPILOT_PX4, 1, (4 << 16) | (3 << 24), 3)
+            # a ground station (not an autopilot), then the autopilot
+            gcs.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, STATE_ACTIVE)
+            ap.mav.heartbeat_send(QUAD, PX4_AP, 1, (4 << 16) | (3 << 24), mavlink.MAV_STATE_STANDBY)
             ap.mav.timesync_send(0, 123456789)
             end = time.monotonic() + 0.3
             while time.monotonic() < end:
@@ -124,9 +130,9 @@ def test_identity_timesync_and_discovery(tmp_path):
     stop.set()
     th.join(5)
     ap.close()
-    assert d.timesync["rtt_ms"] > 0
+    assert d.clock.last is not None and d.clock.last.rtt_ms > 0
     assert code == EXIT_REFUSED and "LOCAL_POSITION_NED" in d.summary["reason"]
-    assert d.tm.sysid == 42 and d.tm.kind == "px4" and d.tm.mode == "HOLD"
+    assert d.state.sysid == 42 and d.state.kind == "px4" and d.state.mode == "HOLD"
     hb = got["hb"][-1]
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (42, mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
     assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER and hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID
@@ -148,3 +154,79 @@ def test_port_in_use_is_one_line_error(capsys):
         s.close()
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and "Address already in use" in err[0], err
+
+
+class _RecordingLog:
+    """Stands in for FlightLog: every call becomes an event."""
+
+    def __init__(self, events: list) -> None:
+        self.events = events
+
+    def __getattr__(self, name):
+        return lambda *a, **k: self.events.append(("log", name, a[0].TOPIC if name == "record" else None))
+
+
+def test_the_setpoint_leaves_before_anything_is_logged():
+    """Through the shell's dispatch: LOCAL_POSITION_NED + ATTITUDE -> the setpoint is the first thing out."""
+    from armor_mav.controllers import load_controller
+    from armor_mav.daemon.phases import ACTIVE
+
+    (port,) = free_udp_ports(1)
+    cfg = DaemonConfig(url=parse_url(f"udpout:127.0.0.1:{port}"), waypoints=[(300.0, 0.0, -5.0)], log_dir=None,
+                       verbose=False)
+    d = Daemon(cfg, load_controller("pid"))
+    events: list = []
+    d.link.send = lambda msg: events.append(("send", msg.get_type()))
+    d.recorder.log = _RecordingLog(events)
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    hb = ap.heartbeat_encode(QUAD, PX4_AP, 1, 6 << 16, STATE_ACTIVE)
+    hb.pack(ap)
+    d.state.discover(hb)
+    d._dispatch(hb)
+    d.phase = ACTIVE
+    d.tick.safety.reset(np.array([99.0, 0.0, -5.0]))
+    events.clear()
+    for m in (ap.local_position_ned_encode(1000, 99.0, 0, -5.0, 0, 0, 0), ap.attitude_encode(1000, 0, 0, 0, 0, 0, 0)):
+        m.pack(ap)
+        m._armor_rx = time.perf_counter()
+        d._dispatch(m)
+    assert events[0] == ("send", "SET_POSITION_TARGET_LOCAL_NED"), events
+    sends = [e for e in events if e[0] == "send"]
+    assert sends == [("send", "SET_POSITION_TARGET_LOCAL_NED"), ("send", "STATUSTEXT")]  # the geofence hold
+    logged = [e[2] for e in events if e[:2] == ("log", "record")]
+    assert logged == ["/armor/safety", "/armor/tick"]
+    assert d.ticks == 1 and 0 < d.latencies_us[0] < 1e6
+
+
+def test_goal_with_a_negative_first_component_as_users_type_it():
+    from armor_mav.cli import parse_args
+
+    assert parse_args(["connect", "--goal", "-5,3,-4"]).goal == "-5,3,-4"
+    assert parse_args(["connect", "--goal", "-5.5,-3e1,-4", "--takeoff", "3"]).goal == "-5.5,-3e1,-4"
+    assert parse_args(["connect", "udpin:127.0.0.1:14550", "--goal", "-1,0,-5"]).url == "udpin:127.0.0.1:14550"
+
+
+def test_goal_with_a_negative_first_component_from_the_shell():
+    import subprocess
+    import sys
+
+    from sitl_support import REPO
+
+    p = subprocess.run([sys.executable, "-m", "armor_mav.cli", "connect", "--goal", "-500,3,-4"], capture_output=True,
+                       text=True, cwd=REPO, timeout=120)
+    # parsed as the goal (-500, 3, -4), which lies outside the geofence: one line, exit 2
+    assert p.returncode == 2 and "goal 1 (-500,3,-4) is outside the geofence" in p.stderr, p.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--controller", "armor", "--rate", "20"], "--rate 20: armor was trained with a fixed 30 Hz step"),
+    (["--controller", "baseline-rl", "--rate", "60"], "--rate 60: baseline-rl was trained"),
+    (["--controller", "armor", "--rate", "30"], "outside the geofence"),  # the contract's rate passes
+    (["--controller", "pid", "--rate", "20"], "outside the geofence"),  # pid flies at any rate
+])
+def test_rate_is_refused_where_the_controller_cannot_step_at_it(args, message, capsys):
+    from armor_mav.cli import main
+
+    assert main(["connect", *args, "--goal", "10,0,5"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert len(err) == 1 and message in err[0], err

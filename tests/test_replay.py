@@ -11,6 +11,7 @@ from armor_mav.flightlog import FlightLog
 from armor_mav.observation import build_observation
 
 MAV = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+WARNING = mavlink.MAV_SEVERITY_WARNING
 GOAL = np.array([10.0, 0.0, -5.0])
 
 
@@ -41,12 +42,12 @@ def _write_flight(path, perturb_tick: int | None = None) -> None:
                                   "sigma": [0.1] * 20}, t_ns)
         log.write("/sim/ground_truth", {"pos": (pos + [0.0, 0.3, 0.0]).tolist()}, t_ns)
         if k == 300:
-            log.mavlink("rx", _packed(MAV.statustext_encode(4, b"ATTACK START gps drift 10 m 20s")), t_ns)
+            log.mavlink("rx", _packed(MAV.statustext_encode(WARNING, b"ATTACK START gps drift 10 m 20s")), t_ns)
         if k == 345:
             log.write("/armor/alert", {"t_boot": t_boot, "kind": "gps", "event": "suspected", "p": 0.93,
                                        "text": "ARMOR: GPS spoofing suspected (p=0.93)"}, t_ns)
         if k == 900:
-            log.mavlink("rx", _packed(MAV.statustext_encode(4, b"ATTACK END gps drift")), t_ns)
+            log.mavlink("rx", _packed(MAV.statustext_encode(WARNING, b"ATTACK END gps drift")), t_ns)
         pos = pos + np.clip(GOAL - pos, -0.05, 0.05)
     log.close()
 

@@ -27,11 +27,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", default="pid", help="controller name (armor, baseline-rl, rarl, hrp, pid, ...)")
     p.add_argument("--weights-dir", help="load learned controllers' weights from here instead of the package")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--goal", help="goal N,E,D in local NED metres (D negative is up), default 0,0,-5; "
-                                  "write --goal=-5,0,-3 when N is negative")
+    g.add_argument("--goal", help="goal N,E,D in local NED metres (D negative is up), default 0,0,-5")
     g.add_argument("--mission", help="TOML or JSON file: waypoints = [[N,E,D], ...], optional acceptance_radius")
     p.add_argument("--takeoff", type=float, metavar="ALT", help="arm and take off to ALT metres first")
-    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="control rate (default 30, the contract's)")
+    p.add_argument("--rate", type=float, default=None, metavar="HZ",
+                   help="control rate (default 30, the contract's); learned controllers step only at 30 Hz, "
+                        "pid flies at 2-200 Hz")
     p.add_argument("--log-dir", default="logs", help="where flight logs (MCAP) go; '' disables logging")
     p.add_argument("--exit-at-goal", action="store_true", help="stop (and hand back) once the last goal is reached")
     p.add_argument("--fly-for", type=float, metavar="S", help="stop (and hand back) after S seconds in control")
@@ -78,10 +79,11 @@ def load_mission(path: str) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     from armor_mav.daemon.alerts import AlertConfig
-    from armor_mav.daemon.controller import describe, load
-    from armor_mav.daemon.link import parse_url
+    from armor_mav.daemon.config import DaemonConfig
+    from armor_mav.daemon.connection import parse_url
+    from armor_mav.daemon.controller_adapter import describe, is_learned, load
     from armor_mav.daemon.safety import SafetyConfig
-    from armor_mav.daemon.service import DaemonConfig, run_daemon
+    from armor_mav.daemon.service import realtime_priority, run_daemon
     from armor_mav.observation import CONTROL_HZ
 
     url = parse_url(args.url)
@@ -95,6 +97,9 @@ def run(args: argparse.Namespace) -> int:
     rate = args.rate if args.rate is not None else CONTROL_HZ
     if not 2.0 <= rate <= 200.0:
         raise ValueError(f"--rate {rate} out of range (2..200 Hz; PX4 needs more than 2 Hz)")
+    if rate != CONTROL_HZ and is_learned(args.controller):
+        raise ValueError(f"--rate {rate:g}: {args.controller} was trained with a fixed {CONTROL_HZ:g} Hz step and "
+                         f"flies only at {CONTROL_HZ:g} Hz (pid flies at any rate)")
     if args.takeoff is not None and not 0.5 <= args.takeoff <= 100.0:
         raise ValueError(f"--takeoff {args.takeoff} out of range (0.5..100 m)")
     if args.log_dir:
@@ -127,8 +132,6 @@ def run(args: argparse.Namespace) -> int:
                        safety=fence,
                        verbose=not args.quiet)
     if args.realtime:
-        from armor_mav.daemon.service import realtime_priority
-
         msg = realtime_priority()
         if not args.quiet:
             print(f"[armor] {msg}", file=sys.stderr)

@@ -24,7 +24,7 @@ def run(args: argparse.Namespace) -> int:
     fl = replay.load(args.file)
     s = replay.summarize(fl)
     if args.controller:
-        from armor_mav.daemon.controller import load
+        from armor_mav.daemon.controller_adapter import load
 
         name = fl.controller if args.controller == "flown" else args.controller
         if not name:

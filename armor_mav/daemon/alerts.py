@@ -14,16 +14,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from armor_mav.observation import ATTACK_CLASSES
+from armor_mav.observation import ALERT_NAMES, ATTACK_CLASSES
 
 UNCERTAINTY = "uncertainty"  # the alert kind raised from sigma alone
-ALERT_NAMES = {
-    "gps": "GPS spoofing",
-    "gyro": "gyro attack",
-    "accel": "accelerometer attack",
-    "mag": "magnetometer spoofing",
-    "flow": "optical-flow spoofing",
-}
 
 
 @dataclass(frozen=True)

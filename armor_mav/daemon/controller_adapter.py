@@ -1,4 +1,4 @@
-"""Controllers for the daemon: the shipped ones from :mod:`armor_mav.controllers`, by name.
+"""Controllers for the daemon: the shipped ones from :mod:`armor_mav.controllers` by name, adapted for a tick.
 
 A controller has ``reset()`` and ``act(obs) -> (action, info)``; ``info`` may carry ``mu``,
 ``sigma`` and ``attack_probs``. It must be deterministic: the same observations after a reset
@@ -45,6 +45,17 @@ def fast_act(ctrl: Any) -> Callable[[np.ndarray], tuple[np.ndarray, dict]]:
             return ctrl.act(obs)
 
     return act
+
+
+def is_learned(name: str) -> bool:
+    """True for a controller with trained weights: it was trained at the contract's CONTROL_HZ step."""
+    from armor_mav.controllers import weight_path
+
+    try:
+        weight_path(name)
+    except KeyError:
+        return False
+    return True
 
 
 def describe(name: str, weights_dir: str | Path | None = None) -> dict[str, Any]:

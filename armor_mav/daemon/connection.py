@@ -1,5 +1,4 @@
-"""The MAVLink link: connection-string checking, a non-blocking pymavlink connection, and
-PX4 / ArduPilot mode decoding.
+"""The MAVLink connection: connection-string checking and a non-blocking pymavlink connection.
 
 Received bytes are parsed by pymavlink with robust parsing, so garbage becomes BAD_DATA
 instead of an exception; on a UDP server link only peers that sent a valid MAVLink
@@ -21,26 +20,9 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink
 
 # Who we are: an onboard computer of the autopilot's system.
-COMP_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-AUTOPILOT_COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
-DEFAULT_URL = "udpin:127.0.0.1:14540"
+COMP_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+AUTOPILOT_COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 MAX_DATAGRAM = 4096  # bytes; PX4 packs frames into datagrams of about 1.4 kB, MAVSDK reads 2 kB
-
-PX4 = "px4"
-ARDUPILOT = "ardupilot"
-
-# PX4 custom_mode = main << 16 | sub << 24 (see notes/mavlink-px4.md §2.2).
-PX4_MODES = {
-    "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0), "READY": (4, 1), "TAKEOFF": (4, 2),
-    "HOLD": (4, 3), "MISSION": (4, 4), "RTL": (4, 5), "LAND": (4, 6), "ACRO": (5, 0),
-    "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
-}
-# ArduCopter custom_mode numbers.
-APM_MODES = {"STABILIZE": 0, "ACRO": 1, "ALTHOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
-             "LAND": 9, "POSHOLD": 16, "BRAKE": 17}
-# What our generic names mean on each autopilot.
-_GENERIC = {PX4: {"offboard": "OFFBOARD", "hold": "HOLD", "land": "LAND", "takeoff": "TAKEOFF"},
-            ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "takeoff": "GUIDED"}}
 
 _HOSTPORT = re.compile(r"^(?P<host>[A-Za-z0-9.\-]+):(?P<port>\d{1,5})$")
 
@@ -96,44 +78,8 @@ def parse_url(url: str) -> LinkUrl:
     raise ValueError(f"bad connection URL {url!r}: unknown scheme {scheme!r} (use udpin, udpout, tcp, tcpin, serial)")
 
 
-def autopilot_kind(heartbeat: Any) -> str | None:
-    """``px4`` / ``ardupilot`` for an autopilot heartbeat, None for anything else."""
-    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_PX4:
-        return PX4
-    if heartbeat.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return ARDUPILOT
-    return None
-
-
-def mode_name(kind: str, custom_mode: int) -> str:
-    """Flight-mode name from a heartbeat's custom_mode."""
-    if kind == PX4:
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        for name, (mm, ss) in PX4_MODES.items():
-            if mm == main and (ss == sub or (mm != 4 and ss == 0)):
-                return name
-        return f"PX4({main},{sub})"
-    for name, num in APM_MODES.items():
-        if num == custom_mode:
-            return name
-    return f"APM({custom_mode})"
-
-
-def generic_mode(kind: str, what: str) -> str:
-    """The autopilot's name for offboard / hold / land / takeoff."""
-    return _GENERIC[kind][what]
-
-
-def set_mode_params(kind: str, name: str) -> tuple[float, float, float]:
-    """MAV_CMD_DO_SET_MODE param1..3 for a mode name."""
-    if kind == PX4:
-        main, sub = PX4_MODES[name]
-        return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)
-    return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(APM_MODES[name]), 0.0
-
-
-class Link:
-    """A pymavlink connection used without blocking: :meth:`read` returns what is waiting."""
+class MavlinkConnection:
+    """A pymavlink connection used without blocking: :meth:`messages` yields what is waiting."""
 
     def __init__(self, url: LinkUrl, sysid: int = 1) -> None:
         self.url = url
@@ -172,10 +118,6 @@ class Link:
     def set_sysid(self, sysid: int) -> None:
         """Adopt the autopilot's system id for everything we send from now on."""
         self.mav.srcSystem = sysid
-
-    def read(self, max_packets: int = 256) -> list[Any]:
-        """Parse everything waiting on the link; returns messages and BAD_DATA objects."""
-        return list(self.messages(max_packets))
 
     def messages(self, max_packets: int = 256) -> Iterator[Any]:
         """Messages (and BAD_DATA objects) as they are parsed, one datagram / read at a time.
@@ -248,9 +190,6 @@ class Link:
         if isinstance(data, str):
             data = data.encode("latin-1")
         return bytes(data or b""), None
-
-    def has_peer(self) -> bool:
-        return not self._udp_server or bool(self.conn.clients)
 
     def send(self, msg: Any) -> None:
         """Encode and send one message (silently dropped when no peer is known yet)."""

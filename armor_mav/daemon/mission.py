@@ -1,0 +1,193 @@
+"""The mission sequence, as async steps that await the vehicle (in the manner of a MAVSDK script).
+
+Discover the autopilot -> request telemetry -> optionally arm and take off -> stream hold
+setpoints, then ask for OFFBOARD (PX4) / GUIDED (ArduPilot) and confirm it from the heartbeat ->
+control until a stop is requested -> hand the vehicle back in HOLD (or LAND). Commands await their
+COMMAND_ACK future, mode changes await the heartbeat that shows the mode, and every wait ends at
+once on a stop request (:mod:`.waiting`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from typing import Any, Protocol
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from armor_mav.daemon import phases as ph
+from armor_mav.daemon.autopilot_modes import ARDUPILOT, PX4, generic_mode, set_mode_params
+from armor_mav.daemon.config import DaemonConfig
+from armor_mav.daemon.connection import AUTOPILOT_COMP_ID, COMP_ID
+from armor_mav.daemon.phases import Stop
+from armor_mav.daemon.sender import Sender
+from armor_mav.daemon.tick import ControlTick
+from armor_mav.daemon.vehicle_state import VehicleState
+from armor_mav.daemon.waiting import Waits
+
+# Streams we ask for (Hz; None = the control rate, 0 = off). What O_t needs at the control rate,
+# raw IMU at a rate useful for looking into an attack afterwards, duplicates of O_t off.
+STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: None, mavlink.MAVLINK_MSG_ID_ATTITUDE: None,
+           mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5,
+           mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 10, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0,
+           mavlink.MAVLINK_MSG_ID_ODOMETRY: 0}
+# Messages requested once: where local NED is anchored.
+REQUESTED = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+ACK_WAIT_S = 1.5  # after an accepted DO_SET_MODE, how long to wait for a heartbeat showing the mode
+REFUSED_PAUSE_S = 0.2  # after a refused DO_SET_MODE, before asking again
+
+
+class PhaseHost(Protocol):
+    """What the mission needs from the service around it."""
+
+    phase: str
+
+    def set_phase(self, phase: str, reason: str = "") -> None: ...
+
+    def say(self, text: str) -> None: ...
+
+
+class Mission:
+    def __init__(self, cfg: DaemonConfig, host: PhaseHost, state: VehicleState, tx: Sender, tick: ControlTick,
+                 waits: Waits) -> None:
+        self.cfg, self.host, self.state, self.tx, self.tick, self.waits = cfg, host, state, tx, tick, waits
+        self.requested_mode = ""
+        self.offboard_engaged = False  # from then on, hand back on exit
+        self.offboard_confirmed = False
+        self._mode_seen: asyncio.Future | None = None
+        self._acks: dict[int, asyncio.Future] = {}
+
+    # ------------------------------------------------------------ what the receive path tells us
+    def on_heartbeat(self) -> None:
+        """After each heartbeat: confirm a requested mode; yield when someone else changed it."""
+        st = self.state
+        if self._mode_seen is not None and not self._mode_seen.done() and st.mode == self.requested_mode:
+            self._mode_seen.set_result(True)
+        offboard = generic_mode(st.kind, "offboard")
+        if self.offboard_engaged and st.mode == offboard and self.requested_mode == offboard:
+            self.offboard_confirmed = True
+        released = self.host.phase in (ph.HANDBACK, ph.DONE, ph.YIELDED)
+        if self.offboard_confirmed and not released and st.mode != offboard:
+            # someone else (pilot, GCS, the autopilot's failsafe) took over: stop commanding now
+            self.host.set_phase(ph.YIELDED, f"mode changed to {st.mode}")
+            self.tx.statustext(f"ARMOR: yielding, mode is {st.mode}", "warning")
+            self.waits.request_stop(ph.EXIT_YIELDED, f"yielded to the pilot (mode {st.mode})")
+
+    def on_ack(self, m: Any) -> None:
+        if m.target_system in (0, self.tx.mav.srcSystem) and m.target_component in (0, COMP_ID):
+            fut = self._acks.get(m.command)
+            if fut is not None and not fut.done() and m.result != mavlink.MAV_RESULT_IN_PROGRESS:
+                fut.set_result(int(m.result))
+
+    # ------------------------------------------------------------ commands
+    def _command_long(self, cmd: int, confirmation: int, *params: float) -> Any:
+        p = list(params) + [0.0] * (7 - len(params))
+        return self.tx.mav.command_long_encode(self.state.sysid or 1, AUTOPILOT_COMP_ID, cmd, confirmation, *p)
+
+    async def command(self, cmd: int, *params: float, timeout: float = 0.5, retries: int = 3,
+                      check_stop: bool = True) -> int | None:
+        """COMMAND_LONG with retries; returns the MAV_RESULT or None if never acknowledged."""
+        fut = asyncio.get_running_loop().create_future()
+        self._acks[cmd] = fut
+        try:
+            for attempt in range(retries):
+                self.tx.send(self._command_long(cmd, attempt, *params))
+                if await self.waits.done(fut, timeout, interruptible=check_stop):
+                    return fut.result()
+            return None
+        finally:
+            self._acks.pop(cmd, None)
+
+    async def set_mode(self, what: str, confirm_s: float, check_stop: bool = True) -> bool:
+        """DO_SET_MODE to the autopilot's mode for ``what``; True once a heartbeat shows it."""
+        name = generic_mode(self.state.kind, what)
+        # once a heartbeat has shown the mode we never ask again: if it changes after that,
+        # someone else changed it, and we do not fight them
+        self.requested_mode = name
+        seen = self._mode_seen = asyncio.get_running_loop().create_future()
+        if self.state.mode == name:
+            seen.set_result(True)
+        end = time.monotonic() + confirm_s
+        while time.monotonic() < end and not seen.done():
+            res = await self.command(mavlink.MAV_CMD_DO_SET_MODE, *set_mode_params(self.state.kind, name),
+                                     check_stop=check_stop)
+            if res == mavlink.MAV_RESULT_ACCEPTED:
+                await self.waits.done(seen, ACK_WAIT_S, interruptible=check_stop)
+            elif res is not None and not seen.done():
+                await asyncio.sleep(REFUSED_PAUSE_S)
+        if check_stop:
+            self.waits.check()
+        return seen.done()
+
+    def request_streams(self) -> None:
+        """SET_MESSAGE_INTERVAL for the telemetry we use, REQUEST_MESSAGE for the NED anchor."""
+        for msg_id, hz in STREAMS.items():
+            interval = -1 if hz == 0 else int(1e6 / (self.cfg.rate_hz if hz is None else hz))
+            self.tx.send(self._command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval))
+        for msg_id in REQUESTED:
+            self.tx.send(self._command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id))
+
+    # ------------------------------------------------------------ the sequence
+    async def fly(self) -> None:
+        """From discovery to control; returns only by raising :class:`Stop`."""
+        cfg, st, waits = self.cfg, self.state, self.waits
+        self.host.say(f"waiting for an autopilot heartbeat on {cfg.url}")
+        await waits.until(lambda: st.sysid is not None and st.heartbeats > 0, cfg.discover_timeout_s,
+                          "an autopilot heartbeat", ph.EXIT_REFUSED)
+        self.host.set_phase(ph.SETUP)
+        self.request_streams()
+        await waits.until(st.has_telemetry, cfg.telemetry_timeout_s, "LOCAL_POSITION_NED and ATTITUDE telemetry",
+                          ph.EXIT_REFUSED)
+        if not st.in_air():
+            if cfg.takeoff_alt is None:
+                raise Stop(ph.EXIT_REFUSED, "the vehicle is on the ground: pass --takeoff ALT to take off")
+            await self._takeoff(cfg.takeoff_alt)
+        self.tick.safety.reset(st.position())
+        self.host.set_phase(ph.PRESTREAM)
+        t_start = st.local.time_boot_ms
+        await waits.until(lambda: st.local.time_boot_ms - t_start >= cfg.prestream_s * 1000, 10.0,
+                          "telemetry during the setpoint pre-stream")
+        self.offboard_engaged = True
+        self.tick.request_reset()
+        if not await self.set_mode("offboard", cfg.mode_timeout_s):
+            raise Stop(ph.EXIT_ERROR, f"the autopilot did not enter {generic_mode(st.kind, 'offboard')}")
+        self.host.set_phase(ph.ACTIVE, f"{st.mode} confirmed by heartbeat, controller {cfg.controller}")
+        self.tx.statustext(f"ARMOR: {cfg.controller} in control")
+        await waits.stopped()
+
+    async def _takeoff(self, alt: float) -> None:
+        self.host.set_phase(ph.TAKEOFF, f"to {alt:.1f} m")
+        st, kind = self.state, self.state.kind
+        if kind == ARDUPILOT and not await self.set_mode("offboard", self.cfg.mode_timeout_s):
+            raise Stop(ph.EXIT_ERROR, "could not switch to GUIDED for take-off")
+        if kind == PX4:
+            # PX4 climbs to MIS_TAKEOFF_ALT when NAV_TAKEOFF's altitude is NaN
+            self.tx.send(self.tx.mav.param_set_encode(st.sysid, AUTOPILOT_COMP_ID, b"MIS_TAKEOFF_ALT", float(alt),
+                                                      mavlink.MAV_PARAM_TYPE_REAL32))
+            await asyncio.sleep(0.1)
+        if not st.armed:
+            res = await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                raise Stop(ph.EXIT_ERROR, f"arming refused (result {res})")
+        nan = float("nan")
+        p7 = nan if kind == PX4 else float(alt)
+        res = await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, p7)
+        if res != mavlink.MAV_RESULT_ACCEPTED:
+            raise Stop(ph.EXIT_ERROR, f"take-off refused (result {res})")
+        await self.waits.until(lambda: -st.local.z >= 0.9 * alt, self.cfg.takeoff_timeout_s, "the take-off altitude")
+        self.host.say(f"at {-st.local.z:.1f} m")
+
+    async def hand_back(self) -> None:
+        """Leave the vehicle in HOLD (or LAND); the service streams hold setpoints until the mode changed."""
+        st = self.state
+        if not self.offboard_engaged or self.host.phase == ph.YIELDED or \
+                st.heartbeat_age() > self.cfg.heartbeat_timeout_s:
+            return
+        if self.offboard_confirmed and st.mode != generic_mode(st.kind, "offboard"):
+            return  # someone else already has it
+        what = "land" if self.cfg.land_at_end else "hold"
+        self.host.set_phase(ph.HANDBACK, f"to {generic_mode(st.kind, what)}")
+        if await self.set_mode(what, 3.0, check_stop=False):
+            self.tx.statustext(f"ARMOR: released, vehicle in {st.mode}")
+        else:
+            self.tx.statustext(f"ARMOR: hand-back to {what} not confirmed", "error")

@@ -1,0 +1,211 @@
+"""The control tick, without sockets or I/O: telemetry in, setpoint out, then what to report.
+
+A tick is split where the setpoint leaves, so nothing but the controller stands between the
+telemetry and the setpoint: :meth:`ControlTick.decide` builds O_t, runs the controller and the
+safety layer and returns the setpoint to send; the caller sends it; :meth:`ControlTick.conclude`
+then does the bookkeeping (alerts, waypoints, the tick record) and returns what to report, log and
+whether to stop. :class:`TickTrigger` says when a tick is due.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from armor_mav.daemon.alerts import Alert, AttackDetector
+from armor_mav.daemon.config import DaemonConfig
+from armor_mav.daemon.controller_adapter import plain_info
+from armor_mav.daemon.phases import EXIT_ERROR, EXIT_OK
+from armor_mav.daemon.records import AlertRecord, Record, SafetyRecord, TickRecord
+from armor_mav.daemon.safety import SafetyLayer, SafetyVerdict
+from armor_mav.observation import OBS_DIM, observation_from_mavlink, setpoint_from_action
+
+ATTITUDE_SLACK_MS = 2  # an ATTITUDE this much older than the LOCAL_POSITION_NED is of the same instant
+EARLY_MS = 2  # a tick due this much later still runs now (the autopilot's ms clock jitters)
+_NO_TICK: tuple = ()
+
+
+class TickTrigger:
+    """Pairs LOCAL_POSITION_NED with the ATTITUDE of the same autopilot instant and rate-limits the ticks
+    on the autopilot clock. Each ``on_*`` call returns the LOCAL_POSITION_NED messages due for a tick."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_ms = 1000.0 / rate_hz
+        self._next_ms = -math.inf
+        self._pending: Any = None
+
+    def on_local(self, lp: Any, attitude: Any) -> tuple:
+        stale, self._pending = self._pending, lp
+        # a LOCAL_POSITION_NED whose ATTITUDE never came ticks on the attitude we have
+        first = (stale,) if stale is not None and self._due(stale.time_boot_ms) else _NO_TICK
+        return first + self.on_attitude(attitude)
+
+    def on_attitude(self, attitude: Any) -> tuple:
+        lp = self._pending
+        if lp is None or attitude is None or attitude.time_boot_ms + ATTITUDE_SLACK_MS < lp.time_boot_ms:
+            return _NO_TICK
+        self._pending = None
+        return (lp,) if self._due(lp.time_boot_ms) else _NO_TICK
+
+    def _due(self, t: int) -> bool:
+        if self._next_ms - t > 1000:  # autopilot clock went backwards (restart)
+            self._next_ms = -math.inf
+        if t + EARLY_MS < self._next_ms:
+            return False
+        self._next_ms = self._next_ms + self.period_ms if t - self._next_ms < self.period_ms else t + self.period_ms
+        return True
+
+
+@dataclass
+class Decision:
+    """What :meth:`ControlTick.decide` worked out; ``verdict.setpoint`` is what to send."""
+
+    t_s: float  # autopilot time of the telemetry
+    pos: np.ndarray
+    goal: np.ndarray
+    obs: np.ndarray
+    reset: bool
+    action: np.ndarray
+    info: dict
+    error: str  # the controller's exception, "" if it ran
+    compute_s: float
+    setpoint: np.ndarray  # what the action asks for
+    verdict: SafetyVerdict
+
+
+@dataclass
+class TickOutcome:
+    """What to do once the setpoint is out, in order: send ``texts``, log ``records`` then ``record``."""
+
+    record: TickRecord
+    texts: list[tuple[str, str]] = field(default_factory=list)  # (STATUSTEXT, severity)
+    records: list[Record] = field(default_factory=list)  # safety holds and alerts
+    alerts: list[Alert] = field(default_factory=list)
+    stops: list[tuple[int, str]] = field(default_factory=list)  # (exit code, reason)
+    notes: list[str] = field(default_factory=list)  # progress lines for the console
+    error: str = ""  # an internal error to report
+    distance: float = 0.0  # estimated distance to the tick's goal (m)
+
+
+class ControlTick:
+    """One control tick at a time: controller, safety layer, attack detector and waypoint progress."""
+
+    def __init__(self, controller: Any, cfg: DaemonConfig,
+                 act: Callable[[np.ndarray], tuple[np.ndarray, dict]] | None = None) -> None:
+        self.ctrl = controller
+        self._act = act or controller.act
+        self.cfg = cfg
+        self.safety = SafetyLayer(cfg.safety)
+        self.detector = AttackDetector(cfg.alerts)
+        self.wp = 0
+        self.ticks = 0
+        self.latencies_us: list[float] = []
+        self.compute_us: list[float] = []
+        self.alerts: list[Alert] = []
+        self.mission_done = False
+        self._reset_pending = False
+        self._last_reason = ""
+        self._settle_since: float | None = None
+        self._active_since: float | None = None
+
+    @property
+    def goal(self) -> np.ndarray:
+        wps = self.cfg.waypoints
+        return np.asarray(wps[min(self.wp, len(wps) - 1)], dtype=float)
+
+    def request_reset(self) -> None:
+        """Reset the controller before the next tick (control starts)."""
+        self._reset_pending = True
+
+    def hold(self, position: np.ndarray | None) -> np.ndarray:
+        """The hold setpoint (last accepted setpoint, else ``position``)."""
+        return self.safety.hold(position)
+
+    def decide(self, lp: Any, att: Any) -> Decision:
+        """O_t from LOCAL_POSITION_NED + ATTITUDE (None: O_t is NaN), the controller, the safety layer."""
+        pos = np.array([lp.x, lp.y, lp.z], dtype=float)
+        goal = self.goal
+        reset = self._reset_pending
+        if reset:
+            self.ctrl.reset()
+            self._reset_pending = False
+        if att is None:
+            obs = np.full(OBS_DIM, np.nan, dtype=np.float32)
+            att_age = math.inf
+        else:
+            obs = observation_from_mavlink(lp, att, goal)
+            att_age = abs(lp.time_boot_ms - att.time_boot_ms) / 1000.0
+        c0 = time.perf_counter()
+        error = ""
+        try:
+            action, info = self._act(obs)
+            action = np.asarray(action, dtype=np.float64).reshape(3)
+        except Exception as e:
+            action, info, error = np.full(3, np.nan), {}, f"{type(e).__name__}: {e}"
+        compute_s = time.perf_counter() - c0
+        sp = setpoint_from_action(pos, action) if np.all(np.isfinite(action)) else np.full(3, np.nan)
+        t_s = lp.time_boot_ms / 1000.0
+        verdict = self.safety.check(sp, obs, pos, att_age, compute_s, t_s)
+        return Decision(t_s, pos, goal, obs, reset, action, info, error, compute_s, sp, verdict)
+
+    def conclude(self, d: Decision, latency_us: float) -> TickOutcome:
+        """After the setpoint went out: alerts, the tick record, waypoint progress, stop conditions."""
+        self.ticks += 1
+        self.latencies_us.append(latency_us)
+        self.compute_us.append(d.compute_s * 1e6)
+        v = d.verdict
+        texts: list[tuple[str, str]] = []
+        records: list[Record] = []
+        stops: list[tuple[int, str]] = []
+        error = ""
+        if d.error:
+            error = f"controller failed: {d.error}"
+            texts.append(("ARMOR: controller error, holding", "error"))
+            stops.append((EXIT_ERROR, error))
+        if not v.ok and v.reason != self._last_reason:
+            texts.append((f"ARMOR hold: {v.reason}"[:50], "warning"))
+            records.append(SafetyRecord(v.reason, hold=v.setpoint.tolist()))
+        self._last_reason = v.reason
+        info = plain_info(d.info)
+        alerts = self.detector.update(d.t_s, info.get("attack_probs"), info.get("sigma"))
+        for a in alerts:
+            texts.append((a.text, "warning" if a.event == "suspected" else "info"))
+            records.append(AlertRecord(a.t, d.t_s, a.kind, a.event, a.p, a.sigma_ratio, a.text))
+        self.alerts += alerts
+        record = TickRecord(self.ticks, d.t_s, self.wp, d.goal.tolist(), d.pos.tolist(), d.obs.tolist(), d.reset,
+                            d.action.tolist(), d.setpoint.tolist(), v.setpoint.tolist(), v.ok, v.reason,
+                            d.compute_s * 1e6, latency_us, sorted(self.detector.active), info)
+        out = TickOutcome(record, texts, records, alerts, stops, error=error)
+        out.distance = self._progress(d.pos, d.t_s, out)
+        if self._active_since is None:
+            self._active_since = d.t_s
+        elif self.cfg.fly_for_s is not None and d.t_s - self._active_since >= self.cfg.fly_for_s:
+            out.stops.append((EXIT_OK, f"flew for {self.cfg.fly_for_s:g} s"))
+        return out
+
+    def _progress(self, pos: np.ndarray, t_s: float, out: TickOutcome) -> float:
+        """Move on to the next waypoint after ``settle_s`` inside the acceptance radius; returns the distance."""
+        dist = float(np.linalg.norm(pos - self.goal))
+        if dist > self.cfg.acceptance_radius:
+            self._settle_since = None
+            return dist
+        if self._settle_since is None:
+            self._settle_since = t_s
+        if t_s - self._settle_since >= self.cfg.settle_s:
+            self._settle_since = None
+            if self.wp < len(self.cfg.waypoints) - 1:
+                old_goal = self.goal
+                self.wp += 1
+                self.ctrl.goal_moved(old_goal - self.goal)
+                out.notes.append(f"waypoint {self.wp} reached, next {tuple(self.goal)}")
+            elif not self.mission_done:
+                self.mission_done = True
+                out.texts.append(("ARMOR: goal reached", "info"))
+                if self.cfg.exit_at_goal:
+                    out.stops.append((EXIT_OK, "goal reached"))
+        return dist
