@@ -70,14 +70,14 @@ def test_reference_flight_is_reproducible():
     from armor_mav.controllers import PidController
     from simulator.attacks import AttackSchedule
     from training.common import make_env
-    from training.evaluate import fly
+    from training.evaluate import fly_env_mission
 
     env = make_env({"attack": "none", "injection": "observation", "setpoint_base": "control", "episode_s": 5.0})
     env.reset(seed=0)
     try:
-        a = fly(PidController(), env, 11, AttackSchedule([]))
-        fly(PidController(), env, 12, mission_schedule("gps", 0, 0))
-        b = fly(PidController(), env, 11, AttackSchedule([]))
+        a = fly_env_mission(PidController(), env, 11, AttackSchedule([]))
+        fly_env_mission(PidController(), env, 12, mission_schedule("gps", 0, 0))
+        b = fly_env_mission(PidController(), env, 11, AttackSchedule([]))
     finally:
         env.close()
     np.testing.assert_array_equal(a.trace, b.trace)

@@ -152,10 +152,10 @@ def _env_and_controller(c: Campaign, controller: str):
     return _cache[key], _cache[ck]
 
 
-def fly_mission(c: Campaign, controller: str, k: int, keep_traces: bool = False) -> dict:
+def fly_campaign_mission_in_process(c: Campaign, controller: str, k: int, keep_traces: bool = False) -> dict:
     """Mission k for one controller: the attack-free reference and every attack. Returns rows."""
     env, ctl = _env_and_controller(c, controller)
-    ref = ev.fly(ctl, env, c.seed + k, AttackSchedule([]))
+    ref = ev.fly_env_mission(ctl, env, c.seed + k, AttackSchedule([]))
     out = {"controller": controller, "k": k, "rows": {}, "traces": {}}
     for e in c.attacks:
         sensor = e.sensor()
@@ -164,7 +164,7 @@ def fly_mission(c: Campaign, controller: str, k: int, keep_traces: bool = False)
             f = ref
         else:
             sched = e.schedule(c.seed, k)
-            f = ev.fly(ctl, env, c.seed + k, sched, until_attack_end=c.until_attack_end)
+            f = ev.fly_env_mission(ctl, env, c.seed + k, sched, until_attack_end=c.until_attack_end)
             mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
             out["rows"][e.name] = ev._row(f, ref, sensor, mag)
         out["rows"][e.name]["final_pos"] = f.trace[-1, ev.TRACE_POS].tolist()
@@ -186,7 +186,7 @@ def _job(args) -> dict:
         from training.campaign_mavlink import fly_campaign_mission_over_mavlink
 
         return fly_campaign_mission_over_mavlink(c, controller, k)
-    return fly_mission(c, controller, k, keep_traces=keep)
+    return fly_campaign_mission_in_process(c, controller, k, keep_traces=keep)
 
 
 # ---------------------------------------------------------------- running and reporting

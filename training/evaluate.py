@@ -98,7 +98,7 @@ class Flight:
     actions: list = field(default_factory=list)
 
 
-def fly(controller, env, seed: int, schedule: AttackSchedule, until_attack_end: bool = False) -> Flight:
+def fly_env_mission(controller, env, seed: int, schedule: AttackSchedule, until_attack_end: bool = False) -> Flight:
     """One mission; ``controller`` has reset() and act(obs[, privileged]). With ``until_attack_end`` the
     mission ends when the (last) attack stops, so success is judged while the vehicle is still spoofed."""
     env.unwrapped.forced_schedule = schedule
@@ -155,7 +155,7 @@ def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed
 
             def reference(k=k, ref=ref) -> Flight:
                 if not ref:
-                    ref.append(fly(ctl, env, seed + k, AttackSchedule([])))
+                    ref.append(fly_env_mission(ctl, env, seed + k, AttackSchedule([])))
                     bar.update(1)
                 return ref[0]
 
@@ -166,7 +166,7 @@ def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed
                     rows[a].append(_row(f, None, None, None))
                     continue
                 sched = mission_schedule(a, seed, k)
-                att = fly(ctl, env, seed + k, sched, until_attack_end)
+                att = fly_env_mission(ctl, env, seed + k, sched, until_attack_end)
                 bar.update(1)
                 mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
                 rows[a].append(_row(att, reference(), sensor, mag))
