@@ -34,7 +34,7 @@ def load(name: str, weights_dir: str | Path | None = None) -> Any:
 
 
 def fast_act(ctrl: Any) -> Callable[[np.ndarray], tuple[np.ndarray, dict]]:
-    """``ctrl.act`` under ``torch.inference_mode`` (about 10 % faster than no_grad alone; same numbers)."""
+    """``ctrl.act`` under ``torch.inference_mode`` (faster than no_grad alone, same numbers)."""
     try:
         import torch
     except ImportError:
