@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -16,6 +16,43 @@ from armor_mav.daemon.geodesy import ned_from_geodetic
 from armor_mav.daemon.records import GroundTruthRecord
 
 TRUTH_MESSAGES = ("HIL_STATE_QUATERNION", "SIM_STATE")
+# Streams whose time_boot_ms must run forward: the ones a control tick is built from.
+CLOCKED = ("LOCAL_POSITION_NED", "ATTITUDE")
+
+
+@dataclass
+class ClockGate:
+    """Accepts a stream's ``time_boot_ms`` only while it runs forward without a jump.
+
+    A stamp earlier than the last accepted one, or more than ``max_jump_ms`` after it, is refused and
+    counted: one forged message can neither rewind nor fast-forward the daemon's clock. A clock that
+    really restarted (an autopilot reboot) or jumped shows as ``resync_after`` refused stamps in a
+    row that run forward among themselves; the gate then adopts the new clock and counts a restart
+    when it went backwards.
+    """
+
+    max_jump_ms: int = 10_000
+    resync_after: int = 30
+    last_ms: int | None = None
+    refused: int = 0
+    restarts: int = 0
+    _candidate_ms: int | None = None
+    _candidate_run: int = 0
+
+    def accept(self, t_ms: int) -> bool:
+        if self.last_ms is None or 0 <= t_ms - self.last_ms <= self.max_jump_ms:
+            self.last_ms, self._candidate_ms, self._candidate_run = t_ms, None, 0
+            return True
+        self.refused += 1
+        in_line = self._candidate_ms is not None and 0 <= t_ms - self._candidate_ms <= self.max_jump_ms
+        self._candidate_run = self._candidate_run + 1 if in_line else 1
+        self._candidate_ms = t_ms
+        if self._candidate_run < self.resync_after:
+            return False
+        if t_ms < self.last_ms:
+            self.restarts += 1
+        self.last_ms, self._candidate_ms, self._candidate_run = t_ms, None, 0
+        return True
 
 
 @dataclass
@@ -34,10 +71,28 @@ class VehicleState:
     home: tuple[float, float, float] | None = None  # lat, lon (deg), alt (m AMSL)
     origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN
     heartbeats: int = 0
+    peer: Any = None  # the address the autopilot's first heartbeat came from (UDP server links)
+    wrong_sender: int = 0  # messages in the autopilot's name from another address, refused
+    clocks: dict[str, ClockGate] = field(default_factory=lambda: {t: ClockGate() for t in CLOCKED})
 
     def from_autopilot(self, msg: Any) -> bool:
-        return self.sysid is not None and msg.get_srcSystem() == self.sysid and \
-            msg.get_srcComponent() == AUTOPILOT_COMP_ID
+        """The message is from our autopilot: its system and component, and the address it was found at."""
+        if self.sysid is None or msg.get_srcSystem() != self.sysid or msg.get_srcComponent() != AUTOPILOT_COMP_ID:
+            return False
+        if self.peer is not None and getattr(msg, "_armor_addr", None) != self.peer:
+            self.wrong_sender += 1
+            return False
+        return True
+
+    @property
+    def clock_refused(self) -> int:
+        """Telemetry refused because its time_boot_ms went back or jumped."""
+        return sum(g.refused for g in self.clocks.values())
+
+    @property
+    def clock_restarts(self) -> int:
+        """Times the autopilot's clock was seen to start again (a reboot)."""
+        return max(g.restarts for g in self.clocks.values())
 
     def discover(self, hb: Any, want_sysid: int | None = None) -> bool:
         """Adopt the first autopilot heartbeat (compid 1, PX4 or ArduPilot, of ``want_sysid`` if given)."""
@@ -49,13 +104,18 @@ class VehicleState:
         if kind is None:
             return False
         self.sysid, self.kind = hb.get_srcSystem(), kind
+        self.peer = getattr(hb, "_armor_addr", None)
         return True
 
     def update(self, msg: Any) -> bool:
-        """Take in one message; False (and nothing changed) unless it came from our autopilot."""
+        """Take in one message; False (and nothing changed) unless it came from our autopilot and, for
+        the tick's streams, its clock runs forward."""
         if not self.from_autopilot(msg):
             return False
         mtype = msg.get_type()
+        gate = self.clocks.get(mtype)
+        if gate is not None and not gate.accept(int(msg.time_boot_ms)):
+            return False
         if mtype == "LOCAL_POSITION_NED":
             self.local, self.local_rx = msg, time.perf_counter()
         elif mtype == "ATTITUDE":
