@@ -161,6 +161,43 @@ class HrpController(Controller):
         return a, {"risk": risk, "recovering": self.recovering}
 
 
+SELF_CHECK_STEPS = 10
+
+
+def reference_observations(steps: int = SELF_CHECK_STEPS) -> list[np.ndarray]:
+    """A fixed O_t sequence: a level vehicle closing on a goal 10 m north-east and 5 m up, slowing as it goes."""
+    out = []
+    for k in range(steps):
+        f = 1.0 - k / (2 * steps)
+        out.append(oc.build_observation((-10.0 * f, -10.0 * f, 5.0 * f), (2.0 * f, 2.0 * f, -0.5 * f),
+                                        (0.01, -0.02, 0.3), (0.0, 0.0, 0.01), (0.0, 0.0, 0.0)))
+    return out
+
+
+def _finite(value: object) -> bool:
+    if isinstance(value, dict):
+        return all(_finite(v) for v in value.values())
+    if isinstance(value, (np.ndarray, np.generic, float, int, list, tuple)):
+        arr = np.asarray(value)
+        return not np.issubdtype(arr.dtype, np.number) or bool(np.all(np.isfinite(arr)))
+    return True
+
+
+def self_check(ctrl: Controller, source: str) -> None:
+    """Run ``ctrl`` over :func:`reference_observations` and reset it; ValueError (one line naming ``source``) if
+    an action or a number it reports is not finite (NaN or infinite weights, an overflowing network)."""
+    privileged = np.zeros(oc.PRIV_DIM, np.float32) if ctrl.needs_privileged else None
+    ctrl.reset()
+    try:
+        for k, obs in enumerate(reference_observations()):
+            action, info = ctrl.act(obs, privileged)
+            if not _finite(action) or not _finite(info):
+                raise ValueError(f"{source}: {ctrl.name} gives non-finite outputs on the reference input (step {k}): "
+                                 "refusing weights that would only ever hold")
+    finally:
+        ctrl.reset()
+
+
 def weight_path(name: str, weights_dir: str | Path | None = None) -> Path:
     return Path(weights_dir or weight_files.WEIGHTS_DIR) / f"{_WEIGHT_FILE[name]}.pt"
 
@@ -171,7 +208,13 @@ def load_controller(name: str, weights_dir: str | Path | None = None) -> Control
         raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(NAMES)}")
     if name == "pid":
         return PidController()
-    mods, record = weight_files.load_weights(weight_path(name, weights_dir))
+    path = weight_path(name, weights_dir)
+    ctrl = _from_weights(name, *weight_files.load_weights(path))
+    self_check(ctrl, f"weight file {path}")
+    return ctrl
+
+
+def _from_weights(name: str, mods: dict, record: dict) -> Controller:
     need = {"armor": ("student", "policy"), "armor-teacher": ("teacher", "policy"), "baseline-rl": ("policy",),
             "rarl": ("policy",), "hrp": ("policy", "critic"), "armor-zs-gps": ("student", "policy"),
             "armor-zs-gyro": ("student", "policy")}[name]

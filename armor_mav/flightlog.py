@@ -214,9 +214,17 @@ class FlightLog:
         self.messages += 1
         self.maybe_flush()
 
-    def maybe_flush(self) -> None:
+    def maybe_flush(self) -> bool:
+        """Flush if ``flush_s`` has passed since the last flush; True if it did."""
         if time.monotonic() - self._last_flush >= self.flush_s:
             self.flush()
+            return True
+        return False
+
+    @property
+    def size_bytes(self) -> int:
+        """Bytes written to the file so far (the open chunk not included)."""
+        return self._f.tell()
 
     def flush(self) -> None:
         """Close the open chunk and push it to the OS (and the disk)."""
@@ -231,6 +239,8 @@ class FlightLog:
 
     def metadata(self, name: str, values: dict[str, Any]) -> None:
         """MCAP metadata record; values are stored as strings (JSON for non-strings)."""
+        if self.closed:
+            return
         self._w.add_metadata(name, {k: v if isinstance(v, str) else dumps(v).decode() for k, v in values.items()})
 
     def close(self) -> None:
@@ -239,6 +249,15 @@ class FlightLog:
         self._w.finish()
         self._f.close()
         self.closed = True
+
+    def abandon(self) -> None:
+        """Stop writing after a failed write: close the file as it is (no footer), ignoring further errors.
+        The file reads back up to its last whole chunk (:func:`read_flight`, ``armor-mav log recover``)."""
+        self.closed = True
+        try:
+            self._f.close()
+        except OSError:
+            pass
 
     # ----------------------------------------------------------- typed helpers
     def record(self, rec: Record, t_ns: int | None = None) -> None:

@@ -20,6 +20,11 @@ DETECT_SLACK_S = 2.0  # an alert this long after an attack's announced end still
 PATH_STEP_M = 0.25
 
 
+def _num(value: Any) -> float:
+    """A logged number, NaN where the field is missing or not a number (a log from another writer)."""
+    return float(value) if isinstance(value, (int, float)) else float("nan")
+
+
 def _arr(values: Any) -> np.ndarray:
     """JSON list (null = NaN) -> float array."""
     return np.array([np.nan if v is None else v for v in values], dtype=float)
@@ -83,8 +88,13 @@ def load(path: str | Path) -> Flight:
 
     lps = fd.on(RX_LOCAL)
     clock = (np.array([m.log_time for m in lps], dtype=float),
-             np.array([m.data["time_boot_ms"] / 1000.0 for m in lps], dtype=float))
-    fl = Flight(fd, np.array([r["t_boot"] for r in ticks], dtype=float), col("pos", 3), col("goal", 3),
+             np.array([_num(m.data.get("time_boot_ms")) / 1000.0 for m in lps], dtype=float))
+    missing = next((i for i, r in enumerate(ticks) if "t_boot" not in r), None)
+    if missing is not None:
+        raise ValueError(f"{fd.path}: tick record {missing} has no t_boot (autopilot time): "
+                         "not a log written by armor-mav connect")
+    t = np.array([_num(r["t_boot"]) for r in ticks], dtype=float)
+    fl = Flight(fd, t, col("pos", 3), col("goal", 3),
                 col("obs", 12), col("action", 3), np.array([bool(r.get("reset")) for r in ticks]), ticks,
                 clock=clock)
     truth = fd.on(GroundTruthRecord.TOPIC)

@@ -13,7 +13,9 @@ from pathlib import Path
 EPILOG = """\
 exit status: 0 mission done / stopped by Ctrl-C or SIGTERM (vehicle handed back in HOLD, or LAND
 with --land-at-end), 1 internal error, 2 bad input or refused to start, 3 link lost (the
-autopilot's offboard-loss failsafe takes over), 4 yielded to a pilot who changed the mode.
+autopilot's offboard-loss failsafe takes over), 4 yielded to a pilot who changed the mode,
+5 as 0 but the flight log failed on the way (disk full, I/O error: logging stopped, the flight
+went on, STATUSTEXT "ARMOR: logging stopped").
 """
 
 
@@ -34,6 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="control rate (default 30, the contract's); learned controllers step only at 30 Hz, "
                         "pid flies at 2-200 Hz")
     p.add_argument("--log-dir", default="logs", help="where flight logs (MCAP) go; '' disables logging")
+    p.add_argument("--log-max-mb", type=float, metavar="MB",
+                   help="when a log reaches MB megabytes, close it and go on in NAME-part2.mcap, -part3 ...")
     p.add_argument("--exit-at-goal", action="store_true", help="stop (and hand back) once the last goal is reached")
     p.add_argument("--fly-for", type=float, metavar="S", help="stop (and hand back) after S seconds in control")
     p.add_argument("--alert-threshold", type=float, default=0.6,
@@ -110,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"cannot create --log-dir {log_dir}: {e.strerror or e}") from None
         if not os.access(log_dir, os.W_OK):
             raise ValueError(f"--log-dir {log_dir} is not writable")
+    if args.log_max_mb is not None and not (math.isfinite(args.log_max_mb) and args.log_max_mb > 0):
+        raise ValueError(f"--log-max-mb {args.log_max_mb} must be a positive number of megabytes")
     fence = SafetyConfig(fence_radius=args.fence_radius, fence_max_alt=args.fence_alt)
     for i, (n, e, d) in enumerate(waypoints):
         if math.hypot(n, e) > fence.fence_radius or not fence.fence_min_alt <= -d <= fence.fence_max_alt:
@@ -129,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
                        exit_at_goal=args.exit_at_goal, land_at_end=args.land_at_end, fly_for_s=args.fly_for,
                        alerts=AlertConfig(threshold=args.alert_threshold, clear=min(0.4, args.alert_threshold)),
                        discover_timeout_s=args.discover_timeout,
+                       log_max_bytes=int(args.log_max_mb * 1e6) if args.log_max_mb else None,
                        safety=fence,
                        verbose=not args.quiet)
     if args.realtime:

@@ -42,17 +42,28 @@ def run(args: argparse.Namespace) -> int:
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     if not names:
         raise ValueError("--controllers needs at least one name")
-    print(f"armor-mav {__version__} demo: GPS spoofing in the SITL, controllers {', '.join(names)}")
     scenario = args.scenario or SCENARIO
-    if not Path(scenario).is_file():
-        raise ValueError(f"no such scenario file: {scenario}")
+    check_before_flying(names, args.weights_dir, scenario)
+    print(f"armor-mav {__version__} demo: GPS spoofing in the SITL, controllers {', '.join(names)}")
     try:
         run_demo(args.out, controllers=names, weights_dir=args.weights_dir, fly_for=args.fly_for,
                  injection=args.injection or "observation", scenario=scenario)
     except LaunchError as e:
-        print(f"armor-mav: demo flight failed: {e}", file=sys.stderr)
+        print(f"armor-mav: error: demo flight failed: {e}", file=sys.stderr)
         return 1
     return 0
+
+
+def check_before_flying(names: list[str], weights_dir: str | None, scenario: str | Path) -> None:
+    """Load every controller and the scenario as the flights will: ValueError (one line) before anything flies."""
+    from armor_mav.daemon.controller_adapter import load
+    from simulator.attacks import load_scenario
+
+    if not Path(scenario).is_file():
+        raise ValueError(f"no such scenario file: {scenario}")
+    load_scenario(scenario)  # ScenarioError is a ValueError naming the file and the attack
+    for name in names:
+        load(name, weights_dir)
 
 
 def _scripted(args: argparse.Namespace) -> int:

@@ -29,6 +29,8 @@ def run(args: argparse.Namespace) -> int:
         name = fl.controller if args.controller == "flown" else args.controller
         if not name:
             raise ValueError("the log does not say which controller flew; name one with --controller")
+        if not len(fl.t):
+            raise ValueError(f"{args.file} has no control ticks: nothing to re-run")
         wdir = args.weights_dir
         flown_file = fl.data.metadata.get("flight", {}).get("weights_file")
         if wdir is None and name == fl.controller and flown_file and Path(flown_file).is_file():

@@ -23,6 +23,7 @@ class DaemonConfig:
     takeoff_alt: float | None = None
     rate_hz: float = CONTROL_HZ
     log_dir: Path | None = Path("logs")
+    log_max_bytes: int | None = None  # start a new log part once the current one is this big; None = no limit
     exit_at_goal: bool = False
     fly_for_s: float | None = None  # stop after this long in control (autopilot clock)
     land_at_end: bool = False

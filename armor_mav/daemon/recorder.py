@@ -1,6 +1,10 @@
 """What the daemon writes to its flight log: one place between the daemon's parts and :class:`FlightLog`.
 
 Every method does nothing until :meth:`FlightRecorder.open` (logging is off with ``--log-dir ''``).
+Logging never ends a flight: the first OSError (disk full, permission, I/O error) stops logging for
+good, is reported once through ``on_failure``, and is kept in :attr:`FlightRecorder.failure`.
+With ``max_bytes``, a log that reaches that size is closed properly and the flight continues in
+``NAME-part2.mcap``, ``NAME-part3.mcap`` ... (each part carries the flight's metadata).
 """
 
 from __future__ import annotations
@@ -22,31 +26,84 @@ _LEVEL_ZERO = (0.0, 0.0, 0.0)
 
 
 class FlightRecorder:
-    def __init__(self, say: Callable[[str], None]) -> None:
+    def __init__(self, say: Callable[[str], None], max_bytes: int | None = None) -> None:
         self.log: FlightLog | None = None
         self._say = say
         self._bad_logged = 0
+        self.max_bytes = max_bytes
+        self.paths: list[Path] = []  # every file of this flight, in order
+        self.failure: str | None = None  # why logging stopped, once it has
+        self.on_failure: Callable[[], None] | None = None  # called once, when logging stops
+        self._metadata: dict[str, Any] = {}
 
-    def open(self, log_dir: str | Path, sysid: int, metadata: dict[str, Any]) -> FlightLog:
-        self.log = FlightLog(new_flight_path(log_dir, sysid), metadata)
+    def open(self, log_dir: str | Path, sysid: int, metadata: dict[str, Any]) -> FlightLog | None:
+        """Start the flight's log; None (and logging stopped) if it cannot be created."""
+        self._metadata = metadata
+        try:
+            self.log = FlightLog(new_flight_path(log_dir, sysid), metadata)
+        except OSError as e:
+            self._fail(e, Path(log_dir))
+            return None
+        self.paths.append(self.log.path)
         return self.log
+
+    def _fail(self, e: OSError, where: Path | None = None) -> None:
+        """Stop logging for good after an OSError; tell ``on_failure`` once."""
+        log, self.log = self.log, None
+        if self.failure is not None:
+            return
+        where = log.path if log is not None else where
+        self.failure = f"{where}: {e.strerror or e}" if where else str(e.strerror or e)
+        self._say(f"logging stopped: {self.failure}")
+        if log is not None:
+            log.abandon()
+        if self.on_failure is not None:
+            self.on_failure()
+
+    def _rotate(self) -> None:
+        """Close the full log (footer, summary) and go on in the next part."""
+        log = self.log
+        assert log is not None
+        part = len(self.paths) + 1
+        first = self.paths[0]
+        nxt = first.with_name(f"{first.stem}-part{part}{first.suffix}")
+        size = log.size_bytes
+        log.metadata("continued", {"next": nxt.name, "part": part - 1})
+        log.close()
+        self.log = FlightLog(nxt, {**self._metadata, "part": part, "previous": log.path.name}, log.flush_s)
+        self.paths.append(nxt)
+        self._say(f"log reached {size / 1e6:.1f} MB: continuing in {nxt}")
 
     def maybe_flush(self) -> None:
         if self.log:
-            self.log.maybe_flush()
+            try:
+                self.log.maybe_flush()
+                if self.max_bytes and self.log.size_bytes >= self.max_bytes:
+                    self._rotate()
+            except OSError as e:
+                self._fail(e)
 
     def record(self, rec: Record) -> None:
         if self.log:
-            self.log.record(rec)
+            try:
+                self.log.record(rec)
+            except OSError as e:
+                self._fail(e)
 
     def sent(self, msg: Any) -> None:
         if self.log:
-            self.log.mavlink("tx", msg)
+            try:
+                self.log.mavlink("tx", msg)
+            except OSError as e:
+                self._fail(e)
 
     def text(self, text: str, level: int) -> None:
         """A line of our own on /foxglove/log."""
         if self.log:
-            self.log.text(text, level)
+            try:
+                self.log.text(text, level)
+            except OSError as e:
+                self._fail(e)
 
     def received(self, msgs: list[Any]) -> None:
         """Log received messages, each stamped with the time its bytes were read, not the time it is logged."""
@@ -54,9 +111,11 @@ class FlightRecorder:
             return
         wall, perf = time.time_ns(), time.perf_counter()
         for m in msgs:
-            if m.get_type() != "BAD_DATA":
+            if m.get_type() != "BAD_DATA" and self.log:
                 try:
                     self.log.mavlink("rx", m, wall - int((perf - getattr(m, "_armor_rx", perf)) * 1e9))
+                except OSError as e:
+                    self._fail(e)
                 except Exception as e:
                     self._say(f"log error ignored: {e}")
 
@@ -64,37 +123,56 @@ class FlightRecorder:
         if self.log and self._bad_logged < MAX_BAD_DATA_LOGGED:
             self._bad_logged += 1
             data = getattr(m, "data", b"")
-            self.log.bad_data(bytes(data) if not isinstance(data, bytes) else data, str(getattr(m, "reason", "")))
+            try:
+                self.log.bad_data(bytes(data) if not isinstance(data, bytes) else data, str(getattr(m, "reason", "")))
+            except OSError as e:
+                self._fail(e)
 
     def truth(self, rec: GroundTruthRecord) -> None:
         if self.log:
-            self.log.record(rec)
-            self.log.pose(rec.pos, rec.euler, truth=True)
+            try:
+                self.log.record(rec)
+                self.log.pose(rec.pos, rec.euler, truth=True)
+            except OSError as e:
+                self._fail(e)
 
     def location(self, m: Any) -> None:
         """GLOBAL_POSITION_INT as a Foxglove location fix."""
         if self.log:
-            self.log.location(m.lat / 1e7, m.lon / 1e7, m.alt / 1e3)
+            try:
+                self.log.location(m.lat / 1e7, m.lon / 1e7, m.alt / 1e3)
+            except OSError as e:
+                self._fail(e)
 
     def autopilot_text(self, text: str, severity: int) -> None:
         if self.log:
-            self.log.text(text, LOG_WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else LOG_INFO, name="autopilot")
+            try:
+                self.log.text(text, LOG_WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else LOG_INFO,
+                              name="autopilot")
+            except OSError as e:
+                self._fail(e)
 
     def tick(self, d: Decision, out: TickOutcome, att: Any) -> None:
         """A tick's safety and alert records, its tick record, and the Foxglove poses."""
         log = self.log
         if not log:
             return
-        for rec in out.records:
-            log.record(rec)
-        log.record(out.record)
-        if att is not None:
-            log.pose(d.pos, (att.roll, att.pitch, att.yaw))
-        log.pose(d.verdict.setpoint, _LEVEL_ZERO, topic="/foxglove/setpoint")
-        if d.reset or out.record.tick % GOAL_POSE_EVERY == 0:
-            log.pose(d.goal, _LEVEL_ZERO, topic="/foxglove/goal")
+        try:
+            for rec in out.records:
+                log.record(rec)
+            log.record(out.record)
+            if att is not None:
+                log.pose(d.pos, (att.roll, att.pitch, att.yaw))
+            log.pose(d.verdict.setpoint, _LEVEL_ZERO, topic="/foxglove/setpoint")
+            if d.reset or out.record.tick % GOAL_POSE_EVERY == 0:
+                log.pose(d.goal, _LEVEL_ZERO, topic="/foxglove/goal")
+        except OSError as e:
+            self._fail(e)
 
     def close(self, result: dict[str, Any]) -> None:
         if self.log:
-            self.log.metadata("result", result)
-            self.log.close()
+            try:
+                self.log.metadata("result", result)
+                self.log.close()
+            except OSError as e:
+                self._fail(e)

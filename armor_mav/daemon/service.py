@@ -28,7 +28,17 @@ from armor_mav.daemon.connection import MavlinkConnection
 from armor_mav.daemon.controller_adapter import fast_act
 from armor_mav.daemon.guard import HoldGuard, Watchdog
 from armor_mav.daemon.mission import Mission
-from armor_mav.daemon.phases import ACTIVE, DISCOVER, DONE, EXIT_ERROR, EXIT_LINK_LOST, EXIT_OK, KEEPALIVE_PHASES, Stop
+from armor_mav.daemon.phases import (
+    ACTIVE,
+    DISCOVER,
+    DONE,
+    EXIT_ERROR,
+    EXIT_LINK_LOST,
+    EXIT_LOG_FAILED,
+    EXIT_OK,
+    KEEPALIVE_PHASES,
+    Stop,
+)
 from armor_mav.daemon.recorder import FlightRecorder
 from armor_mav.daemon.records import StateRecord
 from armor_mav.daemon.sender import Sender
@@ -37,6 +47,8 @@ from armor_mav.daemon.timesync import TimeSync
 from armor_mav.daemon.vehicle_state import TRUTH_MESSAGES, VehicleState, decode_truth
 from armor_mav.daemon.waiting import Waits
 from armor_mav.flightlog import FlightLog
+
+LOGGING_STOPPED = "ARMOR: logging stopped"  # STATUSTEXT (warning), sent once when the flight log fails
 
 
 class Daemon:
@@ -47,8 +59,9 @@ class Daemon:
         self.phase = DISCOVER
         self.link = MavlinkConnection(cfg.url)
         self.state = VehicleState()
-        self.recorder = FlightRecorder(self.say)
+        self.recorder = FlightRecorder(self.say, cfg.log_max_bytes)
         self.tx = Sender(self.link, lambda: self.state.sysid or 1, self.say, self.recorder)
+        self.recorder.on_failure = lambda: self.tx.statustext(LOGGING_STOPPED, "warning")
         self.waits = Waits()
         self.tick = ControlTick(controller, cfg, fast_act(controller))
         self.trigger = TickTrigger(cfg.rate_hz)
@@ -150,7 +163,9 @@ class Daemon:
             meta = {"armor_mav_version": __version__, "autopilot": st.kind, "sysid": st.sysid,
                     "start_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "config": self.cfg.as_dict(),
                     **self.ctrl_meta}
-            self.say(f"logging to {self.recorder.open(self.cfg.log_dir, st.sysid, meta).path}")
+            log = self.recorder.open(self.cfg.log_dir, st.sysid, meta)
+            if log is not None:
+                self.say(f"logging to {log.path}")
         self.tx.heartbeat()  # introduce ourselves at once, with the autopilot's system id
 
     def _on_heartbeat(self, hb: Any) -> None:
@@ -273,6 +288,8 @@ class Daemon:
                 await self.mission.hand_back()
         except Exception as e:
             reason += f"; hand-back failed: {e}"
+        if code == EXIT_OK and self.recorder.failure:
+            code, reason = EXIT_LOG_FAILED, f"{reason}; logging stopped: {self.recorder.failure}"
         self.set_phase(DONE, reason)
         self.guard.stop(1.0)
         for t in tasks:
@@ -295,7 +312,12 @@ class Daemon:
                         "latency_p99_us": float(np.percentile(lat, 99)),
                         "alerts": [a.text for a in self.tick.alerts], "safety_holds": self.tick.safety.holds,
                         "guard_holds": self.guard.holds,
-                        "bad_packets": self.link.bad_packets, "log": str(self.log.path) if self.log else None}
+                        "bad_packets": self.link.bad_packets,
+                        "log": str(self.recorder.paths[0]) if self.recorder.paths else None}
+        if len(self.recorder.paths) > 1:
+            self.summary["log_parts"] = [str(p) for p in self.recorder.paths]
+        if self.recorder.failure:
+            self.summary["log_failed"] = self.recorder.failure
         self.recorder.close(self.summary)
         self.link.close()
 
