@@ -17,11 +17,18 @@ from collections import deque
 import numpy as np
 
 from simulator.airframe import GRAVITY, Airframe, ControlGains
-from simulator.autopilot_interface import AttitudeTarget, AutopilotParams, Mode, PositionTarget
+from simulator.autopilot_interface import (
+    AttitudeTarget,
+    AutopilotParams,
+    InvalidSetpoint,
+    Mode,
+    PositionTarget,
+    check_target,
+)
 from simulator.estimator import EstimatedState, Estimator
 from simulator.rotations import ZERO3, Mat9, mat9_from_euler, wrap_angle
 
-__all__ = ["AttitudeTarget", "Autopilot", "AutopilotParams", "Mode", "PositionTarget"]
+__all__ = ["AttitudeTarget", "Autopilot", "AutopilotParams", "InvalidSetpoint", "Mode", "PositionTarget"]
 
 
 _MAX_FLOAT = 1.7976931348623157e308
@@ -168,7 +175,11 @@ class Autopilot:
         return True, "ok"
 
     def set_target(self, target: PositionTarget | AttitudeTarget) -> None:
-        """Accept an offboard setpoint (proof of life in every mode; used only in OFFBOARD)."""
+        """Accept an offboard setpoint (proof of life in every mode; used only in OFFBOARD).
+
+        Raises :class:`InvalidSetpoint` (and keeps the previous target) for one with an infinite or
+        absurd field (``autopilot_interface.check_target``)."""
+        check_target(target)
         self.target = target
         self.last_setpoint_time = self.time
 

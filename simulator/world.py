@@ -9,9 +9,14 @@
 ``"estimator"`` - the attacked sensors feed the one estimator that both the autopilot
 and the telemetry use; ``"observation"`` - the autopilot flies on an estimator fed with
 clean sensors and only the telemetry estimate (``sim.estimate``) is spoofed.
+
+A step whose outcome is not finite (truth or estimate) raises :class:`NonFiniteStateError`
+instead of carrying NaN on; the run must then be reset.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -23,6 +28,10 @@ from simulator.physics import QuadPhysics, TrueState
 from simulator.sensors import SensorConfig, SensorReadings, SensorSuite
 
 INJECTIONS = ("estimator", "observation")
+
+
+class NonFiniteStateError(ValueError):
+    """The simulated state stopped being finite (or its arithmetic failed): the run cannot go on."""
 
 
 class Simulation:
@@ -148,23 +157,35 @@ class Simulation:
         raw_attack: RawAttack | None = None
         attacked = sensors.raw
         last = n - 1
-        for i in range(n):
-            clean = sensors.sample(phys.pos, phys.vel, phys.acc, phys.rot, phys.rates, phys.on_ground)
-            attacked, raw_attack = clean, None
-            if schedule.specs and (every_step or i == last or (on_gps and clean.new_gps)
-                                   or (on_mag and clean.new_mag) or (on_flow and clean.new_flow)):
-                if on_arming:  # the schedule's clock, as attack_time()
-                    ta = None if ap.arm_time is None else ap.time - ap.arm_time
-                else:
-                    ta = t
-                if ta is not None:
-                    raw_attack = schedule.evaluate(ta)
-                    attacked = apply_attack(clean, raw_attack)
-            est.update(attacked)
-            if clean_est is not None:
-                clean_est.update(clean)
-            phys.step(ap.update(ctrl))
-            t += dt
+        try:
+            for i in range(n):
+                clean = sensors.sample(phys.pos, phys.vel, phys.acc, phys.rot, phys.rates, phys.on_ground)
+                attacked, raw_attack = clean, None
+                if schedule.specs and (every_step or i == last or (on_gps and clean.new_gps)
+                                       or (on_mag and clean.new_mag) or (on_flow and clean.new_flow)):
+                    if on_arming:  # the schedule's clock, as attack_time()
+                        ta = None if ap.arm_time is None else ap.time - ap.arm_time
+                    else:
+                        ta = t
+                    if ta is not None:
+                        raw_attack = schedule.evaluate(ta)
+                        attacked = apply_attack(clean, raw_attack)
+                est.update(attacked)
+                if clean_est is not None:
+                    clean_est.update(clean)
+                phys.step(ap.update(ctrl))
+                t += dt
+        except ArithmeticError as e:  # e.g. a division by zero in a loop fed an absurd value
+            raise NonFiniteStateError(f"simulation step failed at t={t:.3f} s: {type(e).__name__}: {e}") from e
+        px, py, pz = phys.pos
+        vx, vy, vz = phys.vel
+        wx, wy, wz = phys.rates
+        ex, ey, ez = est.out_pos
+        cx, cy, cz = ctrl.out_pos
+        s = px + py + pz + vx + vy + vz + wx + wy + wz + ex + ey + ez + cx + cy + cz
+        if s - s != 0.0:  # one test for NaN or inf anywhere in the sum
+            raise NonFiniteStateError(f"simulated state is not finite at t={t:.3f} s (truth position "
+                                      f"{_fmt(phys.pos)}, velocity {_fmt(phys.vel)}, estimate {_fmt(est.out_pos)})")
         self.time = t
         self.steps += n
         if n > 0:
@@ -174,3 +195,7 @@ class Simulation:
             if clean_est is not None:
                 clean_est.publish()
             self._est_for_control = ctrl.state
+
+
+def _fmt(v) -> str:
+    return "(" + ", ".join(f"{x:.3g}" if math.isfinite(x) else str(x) for x in v) + ")"

@@ -2,17 +2,19 @@
 
 Messages addressed to another system or component are ignored, as PX4 does. The handlers change
 the :class:`~simulator.sitl.state.SitlState` and answer through an :class:`~simulator.sitl.transport.Outgoing`;
-COMMAND_LONG / COMMAND_INT go to :class:`~simulator.sitl.mav_commands.Commands`.
+COMMAND_LONG / COMMAND_INT go to :class:`~simulator.sitl.mav_commands.Commands`. Input that is refused
+is counted in ``state.refusals`` and announced by :meth:`Handlers.refuse`.
 """
 
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator.airframe import GRAVITY
+from simulator.autopilot import InvalidSetpoint
 from simulator.sitl import px4_modes
 from simulator.sitl.mav_commands import Commands
 from simulator.sitl.messages import MessageBuilders
@@ -44,14 +46,14 @@ class Handlers:
     """Message handlers over the SITL's state. ``on_setpoint`` is called for each setpoint accepted."""
 
     def __init__(self, state: SitlState, builders: MessageBuilders, out: Outgoing,
-                 on_setpoint: Callable[[], None]) -> None:
+                 on_setpoint: Callable[[], None], link_names: Sequence[str] = ()) -> None:
         self.state = state
         self.sim = state.sim
         self.out = out
         self.on_setpoint = on_setpoint
-        self.commands = Commands(state, builders, out)
+        self.link_names = tuple(link_names)
+        self.commands = Commands(state, builders, out, self.refuse)
         self.link = 0  # index of the link the current message came from
-        self._text_rate: dict[str, float] = {}
         self.messages = {
             "COMMAND_LONG": self.on_command_long, "COMMAND_INT": self.on_command_int,
             "PARAM_REQUEST_LIST": self.on_param_list, "PARAM_REQUEST_READ": self.on_param_read,
@@ -75,11 +77,20 @@ class Handlers:
             self.link = link_index
             fn(m)
 
-    def warn_once_per_second(self, text: str) -> None:
-        last = self._text_rate.get(text)
-        if last is None or self.sim.time - last >= 1.0:
-            self._text_rate[text] = self.sim.time
-            self.out.statustext(text, M.MAV_SEVERITY_CRITICAL)
+    @property
+    def link_name(self) -> str:
+        return self.link_names[self.link] if self.link < len(self.link_names) else str(self.link)
+
+    def refuse(self, kind: str, label: str, text: str, statustext: bool = True) -> None:
+        """Count one refused input of ``kind`` (``refusals.KINDS``) from the current link and announce it
+        (STATUSTEXT WARNING, or only the event log) at most once a wall second per ``label``."""
+        refusals = self.state.refusals
+        refusals.add(kind, self.link_name)
+        if refusals.report_due(f"{kind}/{label}"):
+            if statustext:
+                self.out.statustext(text, M.MAV_SEVERITY_WARNING)
+            else:
+                self.out.log(text)
 
     # ------------------------------------------------------------------ commands and modes
     def on_command_long(self, m) -> None:
@@ -92,6 +103,7 @@ class Handlers:
 
     def on_set_mode(self, m) -> None:
         if m.target_system in (BROADCAST, SYSTEM_ID) and m.base_mode & px4_modes.CUSTOM_MODE_ENABLED:
+            self.commands.link, self.commands.command = self.link, M.MAV_CMD_DO_SET_MODE  # its legacy form
             self.commands.switch_mode(*px4_modes.decode_custom_mode(m.custom_mode))
 
     # ------------------------------------------------------------------ parameters
@@ -112,22 +124,24 @@ class Handlers:
         name = _param_name(m.param_id)
         spec = BY_NAME.get(name)
         if spec is None:
-            self.out.log(f"PARAM_SET of unknown parameter {name!r} ignored")
+            self.refuse("param", "unknown", f"PARAM_SET of unknown parameter {name!r} ignored", statustext=False)
             return
         value = decode_value(spec, m.param_value, m.param_type)
         why = apply_param(self.state, name, value)
         if why is not None:
-            self.out.statustext(f"param {why}", M.MAV_SEVERITY_WARNING)
+            self.refuse("param", name, f"param {why}")
         self.out.send_all(self.state.params.message(name))  # new value, or the old one if refused
 
     # ------------------------------------------------------------------ setpoints
     def _setpoint(self, build) -> None:
         try:
-            target = build()
+            self.sim.autopilot.set_target(build())
         except SetpointError as e:
-            self.warn_once_per_second(str(e))
+            self.refuse("setpoint", e.reason, str(e))
             return
-        self.sim.autopilot.set_target(target)
+        except InvalidSetpoint as e:  # the autopilot's own check (the bounds above are tighter)
+            self.refuse("setpoint", "autopilot", f"offboard: {e}"[:200])
+            return
         self.on_setpoint()
 
     def on_position_target_local(self, m) -> None:

@@ -1,7 +1,10 @@
 """COMMAND_LONG and COMMAND_INT: what each emulated MAV_CMD does, and its COMMAND_ACK.
 
 Every command gets a COMMAND_ACK addressed to the sender; commands we do not emulate are
-answered UNSUPPORTED. A refusal the operator should see also goes out as a STATUSTEXT.
+answered UNSUPPORTED. A refusal the operator should see also goes out as a STATUSTEXT (at most
+once a wall second per command). A parameter that is infinite, or NaN or out of range where the
+command acts on it, gets DENIED and is counted as refused input; NaN keeps PX4's meaning where it
+has one (NAV_TAKEOFF altitude: MIS_TAKEOFF_ALT; DO_REPOSITION coordinates: keep the current one).
 """
 
 from __future__ import annotations
@@ -15,33 +18,43 @@ from pymavlink.dialects.v20 import common as mavlink
 from simulator.autopilot import Mode
 from simulator.sitl import px4_modes
 from simulator.sitl.attack_control import describe, failure_supported
+from simulator.sitl.input_limits import MAX_REPOSITION, MAX_SETPOINT_DISTANCE
 from simulator.sitl.messages import MESSAGE_NAMES, MessageBuilders
 from simulator.sitl.param_effects import apply_param, set_autopilot_params
 from simulator.sitl.state import SitlState
 from simulator.sitl.transport import Outgoing
 
 M = mavlink
-ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED = (
-    M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED)
+ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED, FAILED = (
+    M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED,
+    M.MAV_RESULT_FAILED)
 FORCE_MAGIC = 21196  # COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4)
 RELATIVE_ALT_FRAMES = (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 MIN_INTERVAL_US, MAX_INTERVAL_US = 1000, 1e8  # SET_MESSAGE_INTERVAL bounds
-MAX_REPOSITION = 10000.0  # m
 NOT_INTERVAL = ("HEARTBEAT", "AUTOPILOT_VERSION")  # messages whose interval cannot be set
 
 # A handler returns the result, or the result and what to send after the ACK.
 Result = int | tuple[int, Callable[[], None]]
+# refuse(kind, label, text): count a refused input and announce it (Handlers.refuse)
+Refuse = Callable[[str, str, str], None]
+
+
+def command_name(command: int) -> str:
+    entry = M.enums["MAV_CMD"].get(command)
+    return entry.name.removeprefix("MAV_CMD_") if entry is not None else str(command)
 
 
 class Commands:
     """The MAV_CMD handlers over the SITL's state; :meth:`run` executes one command from one link."""
 
-    def __init__(self, state: SitlState, builders: MessageBuilders, out: Outgoing) -> None:
+    def __init__(self, state: SitlState, builders: MessageBuilders, out: Outgoing, refuse: Refuse) -> None:
         self.state = state
         self.sim = state.sim
         self.builders = builders
         self.out = out
+        self.refuse = refuse
         self.link = 0  # the link the current command came from
+        self.command = 0  # the command being run
         self.table: dict[int, Callable[[list[float], int | None], Result]] = {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self.cmd_arm, M.MAV_CMD_NAV_TAKEOFF: self.cmd_takeoff,
             M.MAV_CMD_NAV_LAND: self.cmd_land, M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self.cmd_rtl,
@@ -55,14 +68,21 @@ class Commands:
 
     def run(self, link: int, m, command: int, p: list[float], frame: int | None = None) -> None:
         """Execute ``command`` with params ``p`` (``frame`` for COMMAND_INT), ACK it to ``m``'s sender."""
-        self.link = link
+        self.link, self.command = link, command
         fn = self.table.get(command)
         after = None
+        infinite = [k + 1 for k, v in enumerate(p) if math.isinf(v)]
         if fn is None:
             result = UNSUPPORTED
+        elif infinite:
+            result = self._invalid(f"param {infinite[0]} is infinite", "non-finite")
         else:
-            out = fn(p, frame)
-            result, after = out if isinstance(out, tuple) else (out, None)
+            try:
+                out = fn(p, frame)
+                result, after = out if isinstance(out, tuple) else (out, None)
+            except Exception as e:  # noqa: BLE001 - a bad command must never stop the vehicle
+                self.refuse("error", command_name(command), f"sitl: error in {command_name(command)}: {e}"[:200])
+                result = FAILED
         self.out.send(link, M.MAVLink_command_ack_message(command, result, 0 if result else 100, 0,
                                                           m.get_srcSystem(), m.get_srcComponent()))
         if after is not None:
@@ -73,8 +93,16 @@ class Commands:
         return lambda: self.out.send(link, msg)
 
     def _refuse(self, text: str, result: int = TEMP_REJECTED) -> int:
-        self.out.statustext(text, M.MAV_SEVERITY_CRITICAL)
+        """Refused for the vehicle's state (not counted as bad input)."""
+        if self.state.refusals.report_due(f"state/{self.command}"):
+            self.out.statustext(text, M.MAV_SEVERITY_CRITICAL)
         return result
+
+    def _invalid(self, why: str, label: str = "value") -> int:
+        """DENIED for a parameter value: counted as refused input."""
+        name = command_name(self.command)
+        self.refuse("command", f"{self.command}/{label}", f"{name} denied: {why}")
+        return DENIED
 
     def _home_amsl(self) -> float:
         return self.state.origin.alt - self.sim.autopilot.home[2]
@@ -87,7 +115,7 @@ class Commands:
         elif p[0] == 0:
             ok, why = ap.disarm(force=p[1] == FORCE_MAGIC)
         else:
-            return self._refuse(f"Arming: param1 {p[0]:g} is neither 0 nor 1", DENIED)
+            return self._invalid(f"param1 {p[0]:g} is neither 0 nor 1")
         return ACCEPTED if ok else self._refuse(f"Arming denied: {why}")
 
     def cmd_takeoff(self, p, frame) -> int:
@@ -95,15 +123,17 @@ class Commands:
         if not ap.armed:
             return self._refuse("Takeoff denied: disarmed")
         alt = p[6]
-        if frame is not None and frame in RELATIVE_ALT_FRAMES:
+        if math.isnan(alt):
+            rel = None  # PX4: MIS_TAKEOFF_ALT
+        elif frame is not None and frame in RELATIVE_ALT_FRAMES:
             rel = alt
         else:
-            rel = alt - self._home_amsl() if math.isfinite(alt) else None
+            rel = alt - self._home_amsl()
         if rel is None:
             ok, why = ap.set_mode(Mode.TAKEOFF, est)
         else:
             if not 0.5 <= rel <= 500.0:
-                return self._refuse(f"Takeoff denied: {rel:.1f} m above home is outside [0.5, 500]", DENIED)
+                return self._invalid(f"{rel:.1f} m above home is outside [0.5, 500]")
             saved = ap.params
             set_autopilot_params(ap, takeoff_alt=float(rel))
             ok, why = ap.set_mode(Mode.TAKEOFF, est)
@@ -133,10 +163,12 @@ class Commands:
         here = origin.to_global(*est.pos)
         lat, lon, alt = (v if math.isfinite(v) else h for v, h in zip((lat, lon, alt), here, strict=True))
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-            return DENIED
+            return self._invalid(f"lat/lon {lat:g}, {lon:g} invalid")
         target = origin.to_local(lat, lon, alt)
         if math.dist(target[:2], est.pos[:2]) > MAX_REPOSITION:
-            return self._refuse("Reposition denied: more than 10 km away", DENIED)
+            return self._invalid(f"more than {MAX_REPOSITION / 1000:g} km away")
+        if math.hypot(*target) > MAX_SETPOINT_DISTANCE:
+            return self._invalid(f"more than {MAX_SETPOINT_DISTANCE / 1000:g} km from the origin")
         ok, why = ap.set_mode(Mode.HOLD, est)
         ap.hold_pos = np.array(target, dtype=float)
         return ACCEPTED if ok else self._refuse(why)
@@ -150,10 +182,12 @@ class Commands:
         if why is None:
             self.out.send_all(self.state.params.message("MPC_XY_CRUISE"))
             return ACCEPTED
-        return self._refuse(f"Change speed denied: {why}", DENIED)
+        return self._invalid(why)
 
     def cmd_set_mode(self, p, frame) -> int:
-        if not math.isfinite(p[0]) or not int(p[0]) & px4_modes.CUSTOM_MODE_ENABLED:
+        if not math.isfinite(p[0]):
+            return self._invalid(f"param1 {p[0]} is not a mode")
+        if not int(p[0]) & px4_modes.CUSTOM_MODE_ENABLED:
             return self._refuse("Set mode: only PX4 custom modes are supported", DENIED)
         main = int(p[1]) if math.isfinite(p[1]) else -1
         sub = int(p[2]) if math.isfinite(p[2]) else 0
@@ -179,6 +213,9 @@ class Commands:
         return MESSAGE_NAMES.get(int(value))
 
     def cmd_request_message(self, p, frame) -> Result:
+        if p[0] == M.MAVLINK_MSG_ID_STATUSTEXT:  # the refused-input counters, to the asking link only
+            link = self.link
+            return ACCEPTED, lambda: self.out.statustext(self.state.refusals.summary(), link=link)
         name = self._message_name(p[0])
         if name is None:
             return UNSUPPORTED
@@ -198,7 +235,7 @@ class Commands:
             return UNSUPPORTED if name is None else DENIED
         us = p[1]
         if not math.isfinite(us):
-            return DENIED
+            return self._invalid(f"interval {us} is not finite")
         streams = self.state.streams
         if not streams.allowed(self.link, name):
             return DENIED
@@ -210,7 +247,7 @@ class Commands:
         elif MIN_INTERVAL_US <= us <= MAX_INTERVAL_US:
             streams.set_interval(self.link, name, us * 1e-6, now)
         else:
-            return DENIED
+            return self._invalid(f"interval {us:g} us outside [{MIN_INTERVAL_US}, {MAX_INTERVAL_US:g}]")
         return ACCEPTED
 
     def cmd_get_interval(self, p, frame) -> Result:
@@ -226,7 +263,7 @@ class Commands:
         if self.state.params["SYS_FAILURE_EN"] != 1:
             return self._refuse("Failure injection disabled (set SYS_FAILURE_EN to 1)", DENIED)
         if not (math.isfinite(p[0]) and math.isfinite(p[1])):
-            return DENIED
+            return self._invalid("failure unit and type must be finite")
         unit, ftype = int(p[0]), int(p[1])
         if not failure_supported(unit, ftype):
             return UNSUPPORTED

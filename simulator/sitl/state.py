@@ -6,13 +6,14 @@ Dependencies run one way: ``state`` <- ``messages`` / ``handlers`` / ``mav_comma
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from simulator.attacks import AttackSchedule, load_scenario
 from simulator.sitl.attack_control import AttackControl
 from simulator.sitl.config import SitlConfig
 from simulator.sitl.geo import GeoOrigin
 from simulator.sitl.params import ParamTable
+from simulator.sitl.refusals import Refusals
 from simulator.sitl.streams import StreamTable
 from simulator.world import Simulation
 
@@ -28,6 +29,7 @@ class SitlState:
     streams: StreamTable  # per link: what is streamed, how often, when next
     armed_time: float = 0.0  # simulated s spent armed (battery accounting)
     armed_ground_since: float | None = None  # simulated s since armed on the ground without takeoff
+    refusals: Refusals = field(default_factory=Refusals)  # refused input, by kind and link
 
     def battery_remaining(self) -> int:
         """Percent left."""

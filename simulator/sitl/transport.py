@@ -3,23 +3,31 @@
 Each link binds ``bind_port``, sends to ``127.0.0.1:remote_port`` and also to whoever last sent to
 it (PX4 answers the address it last heard from). Each link has its own sequence numbers and its own
 parser. :class:`Outbox` is what the rest of the SITL sends through.
+
+Incoming datagrams over ``MAX_DATAGRAM_IN`` bytes are dropped unread; one holding anything but whole,
+valid frames is counted malformed (its whole frames are still handled), and frames of unknown message
+ids are counted and dropped (:mod:`simulator.sitl.refusals`).
 """
 
 from __future__ import annotations
 
 import socket
 import struct
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from simulator.sitl.input_limits import MAX_DATAGRAM_IN, MAX_DATAGRAMS_PER_PASS
+from simulator.sitl.refusals import LINK_KINDS, Refusals
+
 SYSTEM_ID, COMPONENT_ID = 1, 1  # who the SITL is (PX4's defaults: MAV_SYS_ID 1, autopilot component 1)
 LOCALHOST = "127.0.0.1"
 PROFILES = ("onboard", "normal")
 STATUSTEXT_CHARS = 50  # the text field of one STATUSTEXT; longer texts go in chunks
-MAX_DATAGRAM = 1400  # bytes: under one Ethernet MTU, so any client's receive buffer holds a datagram
+MAX_DATAGRAM_OUT = 1400  # bytes: under one Ethernet MTU, so any client's receive buffer holds a datagram
 _HEADER = struct.Struct("<BBBBBBBHB")
 try:  # the C CRC that pymavlink itself uses when it is installed
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -42,6 +50,13 @@ def pack_template(msg: mavlink.MAVLink_message) -> bytes:
     mid = msg.get_msgId()  # (not msg.id: STATUSTEXT has a field called id)
     return (_HEADER.pack(mavlink.PROTOCOL_MARKER_V2, len(payload), 0, 0, 0, SYSTEM_ID, COMPONENT_ID, mid & 0xFFFF,
                          mid >> 16) + payload + b"\0\0")
+
+
+def frame_parser() -> mavlink.MAVLink:
+    """A pymavlink parser for incoming frames (robust: junk comes back as BAD_DATA messages)."""
+    parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+    parser.robust_parsing = True
+    return parser
 
 
 def frame_crc(frame: bytes | bytearray, crc_extra: int) -> int:
@@ -80,10 +95,14 @@ def parse_link(text: str, name: str, default_profile: str = "onboard") -> LinkSp
 
 
 class UdpLink:
-    """One link: its socket, sequence numbers, queued frames, parser and counters."""
+    """One link: its socket, sequence numbers, queued frames, parser and counters.
 
-    def __init__(self, spec: LinkSpec) -> None:
+    What it drops (oversized, malformed, unknown) is counted in ``refusals`` under the link's name.
+    """
+
+    def __init__(self, spec: LinkSpec, refusals: Refusals | None = None) -> None:
         self.spec = spec
+        self.refusals = refusals if refusals is not None else Refusals()
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((LOCALHOST, spec.bind_port))
@@ -96,11 +115,14 @@ class UdpLink:
         self.last_sender: tuple[str, int] | None = None
         self.seq = 0
         self._out: list[bytearray] = []
-        self.parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-        self.parser.robust_parsing = True
+        self.parser = frame_parser()
         self.sent = 0
         self.received = 0
-        self.bad = 0
+
+    @property
+    def bad(self) -> int:
+        """Datagrams and frames dropped on this link before any handler saw them."""
+        return self.refusals.link_total(self.spec.name, LINK_KINDS)
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -126,12 +148,12 @@ class UdpLink:
         self.sent += 1
 
     def flush(self) -> None:
-        """Send the queued frames, several per datagram (as PX4 does), each datagram at most ``MAX_DATAGRAM``."""
+        """Send the queued frames, several per datagram (as PX4 does), each datagram at most ``MAX_DATAGRAM_OUT``."""
         if not self._out:
             return
         datagrams, cur = [], bytearray()
         for f in self._out:
-            if cur and len(cur) + len(f) > MAX_DATAGRAM:
+            if cur and len(cur) + len(f) > MAX_DATAGRAM_OUT:
                 datagrams.append(cur)
                 cur = bytearray()
             cur += f
@@ -149,34 +171,55 @@ class UdpLink:
             return (self.remote,)
         return (self.remote, self.last_sender)
 
-    def receive(self, max_packets: int = 256) -> list[mavlink.MAVLink_message]:
-        """Parse every datagram waiting (non-blocking); malformed bytes are counted and dropped."""
+    def receive(self, max_packets: int = MAX_DATAGRAMS_PER_PASS,
+                deadline: float | None = None) -> list[mavlink.MAVLink_message]:
+        """Parse the datagrams waiting (non-blocking): at most ``max_packets``, and none once
+        ``time.monotonic()`` has passed ``deadline``. What cannot be used is counted and dropped."""
         out = []
         for _ in range(max_packets):
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM_IN + 1)  # a longer one arrives cut to this length
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 continue
             if addr[0] != LOCALHOST and not addr[0].startswith("127."):
                 continue
-            try:
-                msgs = self.parser.parse_buffer(data) or []
-                broken = self.parser.buf_len() > 0  # a truncated frame is waiting for more bytes
-            except Exception:  # noqa: BLE001 - a fuzzed frame may trip any pymavlink decoder
-                msgs, broken = [], True
-            if broken:  # a datagram holds whole frames: never let a broken one swallow the next datagram
-                self.bad += 1
-                self.parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-                self.parser.robust_parsing = True
-            good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-            self.bad += len(msgs) - len(good)
-            if good:
-                self.last_sender = addr
-            self.received += len(good)
-            out.extend(good)
+            if len(data) > MAX_DATAGRAM_IN:
+                self.refusals.add("oversized", self.spec.name)
+            else:
+                good = self._parse(data)
+                if good:
+                    self.last_sender = addr
+                    self.received += len(good)
+                    out.extend(good)
+            if deadline is not None and time.monotonic() >= deadline:
+                break
         return out
+
+    def _parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+        """The known, valid messages in one datagram. A datagram with malformed bytes counts once as
+        malformed; in a well-formed one, each frame of an unknown message id counts as unknown."""
+        try:
+            msgs = self.parser.parse_buffer(data) or []
+            broken = self.parser.buf_len() > 0  # a truncated frame is waiting for more bytes
+        except Exception:  # noqa: BLE001 - a fuzzed frame may trip any pymavlink decoder
+            msgs, broken = [], True
+        good, unknown = [], 0
+        for m in msgs:
+            kind = m.get_type()
+            if kind == "BAD_DATA":
+                broken = True
+            elif kind.startswith("UNKNOWN_"):
+                unknown += 1
+            else:
+                good.append(m)
+        if broken:  # a datagram holds whole frames: never let a broken one swallow the next datagram
+            self.refusals.add("malformed", self.spec.name)  # (once, whatever it held)
+            self.parser = frame_parser()
+        elif unknown:
+            self.refusals.add("unknown", self.spec.name, unknown)
+        return good
 
     def close(self) -> None:
         self.flush()
@@ -190,7 +233,7 @@ class Outgoing(Protocol):
 
     def send_all(self, msg: mavlink.MAVLink_message) -> None: ...
 
-    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None: ...
+    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO, link: int | None = None) -> None: ...
 
     def log(self, text: str) -> None: ...
 
@@ -220,9 +263,11 @@ class Outbox:
         if self._log is not None:
             self._log(f"[{self._sim_time():8.2f}s] {text}")
 
-    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        """STATUSTEXT on every link; longer texts are sent in chunks (MAVLink 2 id/chunk_seq)."""
-        self.log(text)
+    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO, link: int | None = None) -> None:
+        """STATUSTEXT on every link (or only on ``link``, then not logged); longer texts are sent in chunks
+        (MAVLink 2 id/chunk_seq)."""
+        if link is None:
+            self.log(text)
         raw = text.encode("ascii", "replace")
         n = STATUSTEXT_CHARS
         chunks = [raw[i:i + n] for i in range(0, len(raw), n)] or [b""]
@@ -231,7 +276,11 @@ class Outbox:
             self._text_id = self._text_id % 65535 + 1
             msg_id = self._text_id
         for k, c in enumerate(chunks):
-            self.send_all(mavlink.MAVLink_statustext_message(severity, c, msg_id, k))
+            msg = mavlink.MAVLink_statustext_message(severity, c, msg_id, k)
+            if link is None:
+                self.send_all(msg)
+            else:
+                self.send(link, msg)
 
     def forward(self, from_link: int, frame: bytes) -> None:
         """Queue another system's frame, unchanged, on every link but the one it came in on."""
