@@ -6,12 +6,14 @@ FROM python:3.11-slim
 ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /app
 
-# pybullet and the rest install from wheels; torch comes from PyTorch's CPU index (no CUDA libraries)
+# pybullet and the rest install from wheels; torch comes from TORCH_INDEX, PyTorch's CPU index by default
+# (no CUDA libraries), as scripts/setup.sh does when TORCH_INDEX is set
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
 COPY pyproject.toml README.md ./
 COPY armor_mav armor_mav
 COPY simulator simulator
 COPY training training
-RUN pip install --index-url https://download.pytorch.org/whl/cpu torch==2.13.0 \
+RUN pip install --index-url "$TORCH_INDEX" torch==2.13.0 \
  && pip install . \
  && armor-mav --version
 
