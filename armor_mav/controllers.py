@@ -3,9 +3,12 @@
     ctl = load_controller("armor")
     ctl.reset()                      # at the start of every flight
     action, info = ctl.act(obs)      # obs: float32[12] O_t; action in [-1, 1]^3
+    action, info = ctl.act(obs, evidence=e)  # controllers with ``needs_evidence`` also read E_t
 
 Names: ``armor`` (student LSTM + policy), ``armor-teacher`` (needs ``act(obs, privileged=X_t)``),
 ``baseline-rl``, ``rarl``, ``hrp``, ``pid`` (the autopilot heading straight for the goal),
+``pid-ekf`` (pid towards the goal plus the GPS offset a classical detector and filter estimate from E_t,
+:mod:`armor_mav.classical`; without E_t it is ``pid``),
 ``armor-zs-gps``, ``armor-zs-gyro``. Learned controllers load their weights from
 ``armor_mav/weights/NAME.pt`` (see :mod:`armor_mav.models`).
 
@@ -15,6 +18,7 @@ history), fed O_t and O_t - O_{t-1}.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +26,7 @@ import torch
 
 from armor_mav import models, weight_files
 from armor_mav import observation as oc
+from armor_mav.classical import SpoofDetector, SpoofDetectorConfig
 from armor_mav.inference import NumpyPolicy, NumpyStudent
 from armor_mav.registry import NAMES
 
@@ -34,18 +39,28 @@ class Controller:
 
     name = "controller"
     needs_privileged = False
+    needs_evidence = False  # True: act() passes E_t on (the others never see it)
 
     def reset(self) -> None:
         """Start of a flight: forget everything the controller carried over from the last one."""
 
-    def act(self, obs: np.ndarray, privileged: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    def act(self, obs: np.ndarray, privileged: np.ndarray | None = None,
+            evidence: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
         obs = np.asarray(obs, dtype=np.float32)
         if obs.shape != (oc.OBS_DIM,):
             raise ValueError(f"observation must have shape ({oc.OBS_DIM},), got {obs.shape}")
         if not np.all(np.isfinite(obs)):
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
-        with torch.no_grad():
-            a, info = self._act(obs, privileged)
+        if self.needs_evidence:
+            if evidence is not None:
+                evidence = np.asarray(evidence, dtype=np.float32)
+                if evidence.shape != (oc.EVIDENCE_DIM,):
+                    raise ValueError(f"evidence must have shape ({oc.EVIDENCE_DIM},), got {evidence.shape}")
+                evidence = np.nan_to_num(evidence, nan=0.0, posinf=0.0, neginf=0.0)
+            a, info = self._act_evidence(obs, evidence)
+        else:
+            with torch.no_grad():
+                a, info = self._act(obs, privileged)
         return np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0), info
 
     def goal_moved(self, shift_ned: np.ndarray) -> None:
@@ -56,6 +71,9 @@ class Controller:
     def _act(self, obs: np.ndarray, privileged: np.ndarray | None) -> tuple[np.ndarray, dict]:
         raise NotImplementedError
 
+    def _act_evidence(self, obs: np.ndarray, evidence: np.ndarray | None) -> tuple[np.ndarray, dict]:
+        raise NotImplementedError
+
 
 class PidController(Controller):
     """The plain autopilot: a position setpoint straight towards the goal."""
@@ -64,6 +82,38 @@ class PidController(Controller):
 
     def _act(self, obs, privileged):
         return oc.action_towards(obs), {}
+
+
+class PidEkfController(Controller):
+    """The classical baseline: pid towards goal + the GPS offset estimated from E_t (:mod:`armor_mav.classical`),
+    reporting its alarm as ``attack_probs`` (gps 1 while it holds) for the daemon's alerts."""
+
+    name = "pid-ekf"
+    needs_evidence = True
+
+    def __init__(self, cfg: SpoofDetectorConfig | None = None) -> None:
+        self.detector = SpoofDetector(cfg)
+
+    def set_rate(self, hz: float) -> None:
+        """Run at ``hz`` control steps a second (the detector integrates over its step)."""
+        self.detector = SpoofDetector(dataclasses.replace(self.detector.cfg, dt=1.0 / hz))
+
+    def reset(self) -> None:
+        self.detector.reset()
+
+    def goal_moved(self, shift_ned: np.ndarray) -> None:
+        self.detector.goal_moved(shift_ned)
+
+    def _act_evidence(self, obs, evidence):
+        off = self.detector.step(obs, evidence)
+        rel = np.asarray(obs[oc.OBS_POS], dtype=np.float64)
+        rel[:2] -= off  # the estimate must reach goal + offset for the vehicle to reach the goal
+        a = np.clip(-rel / oc.ACTION_SCALE, -1.0, 1.0)
+        det = self.detector
+        p_gps = 1.0 if det.alarm else 0.5 * min(1.0, det.cusum / det.cfg.cusum_threshold)
+        probs = dict.fromkeys(oc.ATTACK_CLASSES, 0.0)
+        probs["none"], probs["gps"] = 1.0 - p_gps, p_gps
+        return a, {"attack_probs": probs, "offset": [float(off[0]), float(off[1]), 0.0], "cusum": det.cusum}
 
 
 class ObsPolicyController(Controller):
@@ -208,6 +258,8 @@ def load_controller(name: str, weights_dir: str | Path | None = None) -> Control
         raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(NAMES)}")
     if name == "pid":
         return PidController()
+    if name == "pid-ekf":
+        return PidEkfController()
     path = weight_path(name, weights_dir)
     ctrl = _from_weights(name, *weight_files.load_weights(path))
     self_check(ctrl, f"weight file {path}")

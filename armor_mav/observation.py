@@ -21,6 +21,21 @@ corrupts (``CORRUPTS``) and the name an alert gives it (``ALERT_NAMES``).
 
 a_t (3 float, each in [-1, 1]): a position setpoint offset from the current estimated
 position, ``ACTION_SCALE`` metres per unit, sent as SET_POSITION_TARGET_LOCAL_NED.
+
+E_t (sensor evidence; ``EVIDENCE_DIM`` float32, fields ``EVIDENCE_FIELDS``, one block per source in
+``EVIDENCE_SOURCES``, slices in ``EVIDENCE_BLOCKS``): what the sensors said, beside the estimate O_t.
+Each block ends with the source's age (s since its sample) and a validity bit (1: present and fresher
+than ``EVIDENCE_MAX_AGE``); a missing source is all zeros (so a vehicle without flow flies with flow_valid 0).
+    flow  [vx, vy (body FRD m/s, from integrated flow x range), range (m), quality (0-1), age, valid]
+    imu   [specific force x, y, z (body FRD m/s^2), gyro p, q, r (rad/s), age, valid]
+    mag   [heading (rad, NED), age, valid]
+    gps   [north, east, down (m, local NED of the raw fix), vn, ve (m/s NED ground velocity), age, valid]
+    baro  [down (m, local NED: minus barometric altitude above the origin), age, valid]
+    ekf   [vel, pos_horiz, pos_vert, hagl innovation test ratios (1 = at the gate), gps_glitch (0/1), age, valid]
+Built in the env from the readings the estimator was fed (attacked ones included;
+:func:`armor_mav.evidence.evidence_from_simulation`) and in the daemon from OPTICAL_FLOW_RAD, HIGHRES_IMU,
+GPS_RAW_INT, ALTITUDE (altitude_monotonic, the barometer) and ESTIMATOR_STATUS
+(``armor_mav.daemon.vehicle_state.VehicleState.evidence``), both with :func:`build_evidence`.
 """
 
 from __future__ import annotations
@@ -174,3 +189,49 @@ def setpoint_from_action(est_pos_ned, action) -> np.ndarray:
 def action_towards(obs: np.ndarray) -> np.ndarray:
     """The plain autopilot's choice: head straight for the goal as far as one action allows."""
     return np.clip(-np.asarray(obs[OBS_POS], dtype=np.float64) / ACTION_SCALE, -1.0, 1.0)
+
+
+# ----------------------------------------------------------------------------- E_t, the sensor evidence
+EVIDENCE_SOURCES = ("flow", "imu", "mag", "gps", "baro", "ekf")
+# Per source, its value fields (each block is followed by ``<source>_age`` and ``<source>_valid``).
+EVIDENCE_VALUES = {
+    "flow": ("flow_vx", "flow_vy", "flow_range", "flow_quality"),
+    "imu": ("acc_x", "acc_y", "acc_z", "gyro_p", "gyro_q", "gyro_r"),
+    "mag": ("mag_heading",),
+    "gps": ("gps_n", "gps_e", "gps_d", "gps_vn", "gps_ve"),
+    "baro": ("baro_d",),
+    "ekf": ("ekf_vel_ratio", "ekf_pos_horiz_ratio", "ekf_pos_vert_ratio", "ekf_hagl_ratio", "ekf_gps_glitch"),
+}
+EVIDENCE_FIELDS = tuple(f for s in EVIDENCE_SOURCES for f in (*EVIDENCE_VALUES[s], f"{s}_age", f"{s}_valid"))
+EVIDENCE_DIM = len(EVIDENCE_FIELDS)
+EVIDENCE_BLOCKS = _blocks(**{s: len(EVIDENCE_VALUES[s]) + 2 for s in EVIDENCE_SOURCES})  # whole block per source
+EVIDENCE_AGE = {s: EVIDENCE_FIELDS.index(f"{s}_age") for s in EVIDENCE_SOURCES}
+EVIDENCE_VALID = {s: EVIDENCE_FIELDS.index(f"{s}_valid") for s in EVIDENCE_SOURCES}
+# Older than this (s) a source is not valid: a few periods of the slowest usual stream rate.
+EVIDENCE_MAX_AGE = {"flow": 0.5, "imu": 0.2, "mag": 0.5, "gps": 1.0, "baro": 0.5, "ekf": 3.0}
+
+
+def evidence_index(name: str) -> int:
+    """Position of a field of E_t, e.g. ``evidence_index("flow_vx")``."""
+    return EVIDENCE_FIELDS.index(name)
+
+
+def build_evidence(**sources: tuple[tuple[float, ...], float] | None) -> np.ndarray:
+    """E_t from each source's ``(values, age_s)`` (values in ``EVIDENCE_VALUES`` order); a source left out
+    or None is absent (zeros, valid 0); one older than ``EVIDENCE_MAX_AGE`` keeps its values, valid 0."""
+    e = np.zeros(EVIDENCE_DIM, dtype=np.float32)
+    for name, src in sources.items():
+        if name not in EVIDENCE_BLOCKS:
+            raise ValueError(f"unknown evidence source {name!r}; expected one of {', '.join(EVIDENCE_SOURCES)}")
+        if src is None:
+            continue
+        values, age = src
+        start = EVIDENCE_BLOCKS[name].start
+        n = len(EVIDENCE_VALUES[name])
+        if len(values) != n:
+            raise ValueError(f"evidence source {name!r} takes {n} values, got {len(values)}")
+        e[start:start + n] = values
+        e[start + n] = age
+        ok = 0.0 <= age <= EVIDENCE_MAX_AGE[name] and all(math.isfinite(v) for v in values)
+        e[start + n + 1] = 1.0 if ok else 0.0
+    return np.nan_to_num(e, nan=0.0, posinf=0.0, neginf=0.0)

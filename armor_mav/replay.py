@@ -186,7 +186,11 @@ def rerun(fl: Flight, controller: Any) -> dict[str, Any]:
             controller.reset()
         elif i > 0 and len(fl.goal) == len(fl.t) and np.any(fl.goal[i] != fl.goal[i - 1]):
             controller.goal_moved(fl.goal[i - 1] - fl.goal[i])
-        a, _ = controller.act(fl.obs[i].astype(np.float32))
+        evidence = fl.ticks[i].get("evidence") if getattr(controller, "needs_evidence", False) else None
+        if evidence is None:
+            a, _ = controller.act(fl.obs[i].astype(np.float32))
+        else:  # a controller that reads E_t gets the logged E_t of the same tick
+            a, _ = controller.act(fl.obs[i].astype(np.float32), evidence=np.asarray(evidence, dtype=np.float32))
         actions[i] = np.asarray(a, dtype=np.float64).reshape(3)
     both = np.isfinite(actions) & np.isfinite(fl.action)
     diff = np.abs(actions - fl.action)[both]

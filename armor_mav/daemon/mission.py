@@ -30,7 +30,10 @@ from armor_mav.daemon.waiting import Waits
 STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: None, mavlink.MAVLINK_MSG_ID_ATTITUDE: None,
            mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5,
            mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: 10, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0,
-           mavlink.MAVLINK_MSG_ID_ODOMETRY: 0}
+           mavlink.MAVLINK_MSG_ID_ODOMETRY: 0,
+           # E_t's sensor messages, at PX4's ONBOARD rates (an ArduPilot streams them on request too)
+           mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW_RAD: 10, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 10,
+           mavlink.MAVLINK_MSG_ID_ALTITUDE: 10, mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1}
 # Messages requested once: where local NED is anchored.
 REQUESTED = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 ACK_WAIT_S = 1.5  # after an accepted DO_SET_MODE, how long to wait for a heartbeat showing the mode

@@ -89,6 +89,12 @@ class TickRecord(Record):
                          "description": "attack probabilities in ATTACK_CLASSES order"},
         "risk": {"type": ["null", "number"], "description": "HRP safety critic's risk"},
         "recovering": {"type": "boolean", "description": "HRP holding on the autopilot"},
+        "offset": {"type": "array", "items": {"type": ["null", "number"]},
+                   "description": "pid-ekf's estimated GPS offset, local NED (m)"},
+        "cusum": {"type": ["null", "number"], "description": "pid-ekf's CUSUM of the velocity residual (m)"},
+        # not controller info, but logged beside it (a key older logs lack): the daemon's E_t
+        "evidence": {"type": "array", "items": {"type": ["null", "number"]},
+                     "description": "E_t, the sensor evidence, in observation.EVIDENCE_FIELDS order"},
     }
 
     tick: int = _doc("1-based count of control ticks")

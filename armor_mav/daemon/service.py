@@ -63,7 +63,7 @@ class Daemon:
         self.tx = Sender(self.link, lambda: self.state.sysid or 1, self.say, self.recorder)
         self.recorder.on_failure = lambda: self.tx.statustext(LOGGING_STOPPED, "warning")
         self.waits = Waits()
-        self.tick = ControlTick(controller, cfg, fast_act(controller))
+        self.tick = ControlTick(controller, cfg, fast_act(controller), self.state.evidence)
         self.trigger = TickTrigger(cfg.rate_hz)
         self.clock = TimeSync()
         self.mission = Mission(cfg, self, self.state, self.tx, self.tick, self.waits)

@@ -5,6 +5,9 @@ telemetry and the setpoint: :meth:`ControlTick.decide` builds O_t, runs the cont
 safety layer and returns the setpoint to send; the caller sends it; :meth:`ControlTick.conclude`
 then does the bookkeeping (alerts, waypoints, the tick record) and returns what to report, log and
 whether to stop. :class:`TickTrigger` says when a tick is due.
+
+E_t (the sensor evidence) comes from an ``evidence(t_s)`` callable: before the controller for one that
+reads it (``needs_evidence``), otherwise after the setpoint is out, for the tick record only.
 """
 
 from __future__ import annotations
@@ -76,6 +79,7 @@ class Decision:
     compute_s: float
     setpoint: np.ndarray  # what the action asks for
     verdict: SafetyVerdict
+    evidence: np.ndarray | None = None  # E_t, when the controller read it
 
 
 @dataclass
@@ -96,9 +100,14 @@ class ControlTick:
     """One control tick at a time: controller, safety layer, attack detector and waypoint progress."""
 
     def __init__(self, controller: Any, cfg: DaemonConfig,
-                 act: Callable[[np.ndarray], tuple[np.ndarray, dict]] | None = None) -> None:
+                 act: Callable[[np.ndarray], tuple[np.ndarray, dict]] | None = None,
+                 evidence: Callable[[float], np.ndarray] | None = None) -> None:
         self.ctrl = controller
         self._act = act or controller.act
+        self._evidence = evidence
+        self._reads_evidence = evidence is not None and bool(getattr(controller, "needs_evidence", False))
+        if hasattr(controller, "set_rate"):  # a controller that integrates over its step (pid-ekf)
+            controller.set_rate(cfg.rate_hz)
         self.cfg = cfg
         self.safety = SafetyLayer(cfg.safety)
         self.detector = AttackDetector(cfg.alerts)
@@ -140,18 +149,23 @@ class ControlTick:
         else:
             obs = observation_from_mavlink(lp, att, goal)
             att_age = abs(lp.time_boot_ms - att.time_boot_ms) / 1000.0
+        t_s = lp.time_boot_ms / 1000.0
         c0 = time.perf_counter()
         error = ""
+        evidence = None
         try:
-            action, info = self._act(obs)
+            if self._reads_evidence:
+                evidence = self._evidence(t_s)
+                action, info = self.ctrl.act(obs, evidence=evidence)
+            else:
+                action, info = self._act(obs)
             action = np.asarray(action, dtype=np.float64).reshape(3)
         except Exception as e:
             action, info, error = np.full(3, np.nan), {}, f"{type(e).__name__}: {e}"
         compute_s = time.perf_counter() - c0
         sp = setpoint_from_action(pos, action) if np.all(np.isfinite(action)) else np.full(3, np.nan)
-        t_s = lp.time_boot_ms / 1000.0
         verdict = self.safety.check(sp, obs, pos, att_age, compute_s, t_s)
-        return Decision(t_s, pos, goal, obs, reset, action, info, error, compute_s, sp, verdict)
+        return Decision(t_s, pos, goal, obs, reset, action, info, error, compute_s, sp, verdict, evidence)
 
     def conclude(self, d: Decision, latency_us: float) -> TickOutcome:
         """After the setpoint went out: alerts, the tick record, waypoint progress, stop conditions."""
@@ -177,6 +191,10 @@ class ControlTick:
             texts.append((a.text, "warning" if a.event == "suspected" else "info"))
             records.append(AlertRecord(a.t, d.t_s, a.kind, a.event, a.p, a.sigma_ratio, a.text))
         self.alerts += alerts
+        if d.evidence is None and self._evidence is not None:
+            d.evidence = self._evidence(d.t_s)
+        if d.evidence is not None:
+            info["evidence"] = d.evidence.tolist()  # logged beside the controller's info (TickRecord.INFO_SCHEMA)
         record = TickRecord(self.ticks, d.t_s, self.wp, d.goal.tolist(), d.pos.tolist(), d.obs.tolist(), d.reset,
                             d.action.tolist(), d.setpoint.tolist(), v.setpoint.tolist(), v.ok, v.reason,
                             d.compute_s * 1e6, latency_us, sorted(self.detector.active), info)

@@ -8,16 +8,24 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink
 
+from armor_mav import evidence as ev
 from armor_mav.daemon.autopilot_modes import PX4, autopilot_kind, mode_name
 from armor_mav.daemon.connection import AUTOPILOT_COMP_ID
 from armor_mav.daemon.geodesy import ned_from_geodetic
 from armor_mav.daemon.records import GroundTruthRecord
+from armor_mav.observation import build_evidence
 
 TRUTH_MESSAGES = ("HIL_STATE_QUATERNION", "SIM_STATE")
 # Streams whose time_boot_ms must run forward: the ones a control tick is built from.
 CLOCKED = ("LOCAL_POSITION_NED", "ATTITUDE")
+# The sensor messages E_t is built from (the latest of each is kept), the first present of each group used.
+EVIDENCE_MESSAGES = ("OPTICAL_FLOW_RAD", "HIGHRES_IMU", "SCALED_IMU", "GPS_RAW_INT", "ALTITUDE", "ESTIMATOR_STATUS",
+                     "EKF_STATUS_REPORT")
+HIGHRES_MAG = mavlink.HIGHRES_IMU_UPDATED_XMAG | mavlink.HIGHRES_IMU_UPDATED_YMAG | mavlink.HIGHRES_IMU_UPDATED_ZMAG
+MAX_STAMP_AGE_S = 60.0  # a sensor stamp further from the tick than this is on another clock: use arrival times
 
 
 @dataclass
@@ -74,6 +82,7 @@ class VehicleState:
     peer: Any = None  # the address the autopilot's first heartbeat came from (UDP server links)
     wrong_sender: int = 0  # messages in the autopilot's name from another address, refused
     clocks: dict[str, ClockGate] = field(default_factory=lambda: {t: ClockGate() for t in CLOCKED})
+    sensors: dict[str, tuple[Any, float]] = field(default_factory=dict)  # E_t's messages: (latest, arrival s)
 
     def from_autopilot(self, msg: Any) -> bool:
         """The message is from our autopilot: its system and component, and the address it was found at."""
@@ -128,7 +137,71 @@ class VehicleState:
             self.home = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
         elif mtype == "GPS_GLOBAL_ORIGIN":
             self.origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
+        elif mtype in EVIDENCE_MESSAGES:
+            self.sensors[mtype] = (msg, time.perf_counter())
         return True
+
+    def _sensor(self, *names: str, t_s: float) -> tuple[Any, float] | tuple[None, None]:
+        """The latest of the first of ``names`` received, and its age (s) at autopilot time ``t_s``."""
+        for name in names:
+            got = self.sensors.get(name)
+            if got is None:
+                continue
+            msg, rx = got
+            if hasattr(msg, "time_boot_ms"):
+                age = t_s - msg.time_boot_ms / 1e3
+            else:
+                age = t_s - msg.time_usec / 1e6 if hasattr(msg, "time_usec") else None
+            if age is None or not -1.0 <= age <= MAX_STAMP_AGE_S:  # no stamp, or a UNIX-epoch one
+                age = time.perf_counter() - rx
+            return msg, max(0.0, age)
+        return None, None
+
+    def evidence(self, t_s: float) -> np.ndarray:
+        """E_t (:mod:`armor_mav.observation`) from the latest sensor messages, ages at autopilot time ``t_s``."""
+        nan = math.nan
+        src: dict[str, Any] = {}
+        m, age = self._sensor("OPTICAL_FLOW_RAD", t_s=t_s)
+        if m is not None:
+            ok = m.quality > 0 and m.distance > 0
+            vx, vy = ev.flow_body_velocity(m.integrated_x, m.integrated_y, m.integration_time_us, m.distance) \
+                if ok else (nan, nan)
+            src["flow"] = ((vx, vy, m.distance, m.quality / ev.QUALITY_MAX), age)
+        m, age = self._sensor("HIGHRES_IMU", "SCALED_IMU", t_s=t_s)
+        att = self.attitude
+        if m is not None:
+            if m.get_type() == "HIGHRES_IMU":
+                imu = (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro)
+                mag = (m.xmag, m.ymag, m.zmag) if m.fields_updated & HIGHRES_MAG == HIGHRES_MAG else None
+            else:  # SCALED_IMU: mG, mrad/s, mgauss
+                g = 9.80665e-3
+                imu = (m.xacc * g, m.yacc * g, m.zacc * g, m.xgyro * 1e-3, m.ygyro * 1e-3, m.zgyro * 1e-3)
+                mag = (m.xmag, m.ymag, m.zmag)
+            src["imu"] = (imu, age)
+            if mag is not None and att is not None:
+                src["mag"] = ((ev.heading_from_mag(mag, att.roll, att.pitch),), age)
+        ref = self.reference()
+        m, age = self._sensor("GPS_RAW_INT", t_s=t_s)
+        if m is not None and ref is not None:
+            if m.fix_type >= mavlink.GPS_FIX_TYPE_3D_FIX:
+                n, e, d = ned_from_geodetic(m.lat / 1e7, m.lon / 1e7, m.alt / 1e3, ref).tolist()
+                vn, ve = ev.gps_velocity_ned(m.vel, m.cog)
+            else:
+                n = e = d = vn = ve = nan
+            src["gps"] = ((n, e, d, vn, ve), age)
+        m, age = self._sensor("ALTITUDE", t_s=t_s)
+        if m is not None and ref is not None:
+            src["baro"] = ((-(m.altitude_monotonic - ref[2]),), age)  # PX4: the barometer's altitude (AMSL)
+        m, age = self._sensor("ESTIMATOR_STATUS", "EKF_STATUS_REPORT", t_s=t_s)
+        if m is not None:
+            if m.get_type() == "ESTIMATOR_STATUS":
+                src["ekf"] = (ev.ekf_values(m.vel_ratio, m.pos_horiz_ratio, m.pos_vert_ratio, m.hagl_ratio, m.flags),
+                              age)
+            else:  # ArduPilot: normalised innovations in the *_variance fields
+                glitch = 1.0 if m.flags & apm.EKF_GPS_GLITCHING else 0.0
+                src["ekf"] = ((m.velocity_variance, m.pos_horiz_variance, m.pos_vert_variance,
+                               m.terrain_alt_variance, glitch), age)
+        return build_evidence(**src)
 
     def _heartbeat(self, hb: Any) -> None:
         self.mode_before = self.mode

@@ -41,6 +41,10 @@ HIGHRES_IMU_FIELDS = (M.HIGHRES_IMU_UPDATED_XACC | M.HIGHRES_IMU_UPDATED_YACC | 
                       | M.HIGHRES_IMU_UPDATED_ABS_PRESSURE | M.HIGHRES_IMU_UPDATED_PRESSURE_ALT
                       | M.HIGHRES_IMU_UPDATED_TEMPERATURE)
 FLOW_INTEGRATION = 0.1  # s of OPTICAL_FLOW_RAD integration
+# ESTIMATOR_STATUS.flags of a healthy EKF2 with GPS: attitude, velocity, relative and absolute position, predictions
+ESTIMATOR_OK = (M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_VELOCITY_VERT
+                | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS | M.ESTIMATOR_POS_VERT_ABS
+                | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS)
 BATTERY_MV = 16200  # a full 4S pack, held constant
 CURRENT_ARMED_CA, CURRENT_DISARMED_CA = 1500, 50  # battery current, cA
 UINT16_UNKNOWN = 65535  # "unknown" in a uint16 field (GPS course, cell voltages)
@@ -49,7 +53,7 @@ UINT16_UNKNOWN = 65535  # "unknown" in a uint16 field (GPS course, cell voltages
 BUILT = ("SYS_STATUS", "EXTENDED_SYS_STATE", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
          "GLOBAL_POSITION_INT", "GPS_RAW_INT", "HOME_POSITION", "ALTITUDE", "HIGHRES_IMU", "ODOMETRY",
          "OPTICAL_FLOW_RAD", "OPTICAL_FLOW", "BATTERY_STATUS", "VFR_HUD", "SYSTEM_TIME", "HIL_STATE_QUATERNION",
-         "DEBUG_FLOAT_ARRAY", "AUTOPILOT_VERSION", "HEARTBEAT", "GPS_GLOBAL_ORIGIN")
+         "DEBUG_FLOAT_ARRAY", "AUTOPILOT_VERSION", "HEARTBEAT", "GPS_GLOBAL_ORIGIN", "ESTIMATOR_STATUS")
 MESSAGE_NAMES = {getattr(M, f"MAVLINK_MSG_ID_{name}"): name for name in BUILT}  # message id -> name
 
 
@@ -69,7 +73,7 @@ class MessageBuilders:
             "OPTICAL_FLOW": self.optical_flow, "BATTERY_STATUS": self.battery_status, "VFR_HUD": self.vfr_hud,
             "SYSTEM_TIME": self.system_time, "HIL_STATE_QUATERNION": self.truth, "DEBUG_FLOAT_ARRAY": self.attack,
             "AUTOPILOT_VERSION": self.autopilot_version, "HEARTBEAT": self.heartbeat,
-            "GPS_GLOBAL_ORIGIN": self.gps_global_origin,
+            "GPS_GLOBAL_ORIGIN": self.gps_global_origin, "ESTIMATOR_STATUS": self.estimator_status,
         }
 
     # ------------------------------------------------------------------ helpers
@@ -197,6 +201,16 @@ class MessageBuilders:
         fx, fy = r.flow_vel
         return M.MAVLink_optical_flow_message(self._us(), 0, 0, 0, float(fx), float(fy), 255, float(h),
                                               float(-fy / h), float(fx / h))
+
+    def estimator_status(self) -> M.MAVLink_estimator_status_message:
+        """The estimator's GPS gate as EKF2 reports its checks: pos_horiz_ratio = horizontal innovation / gate
+        (above 1: rejected, flags GPS_GLITCH); the other checks do not exist here and read 0."""
+        e, sim = self.sim.estimate, self.sim
+        flags = ESTIMATOR_OK | (M.ESTIMATOR_GPS_GLITCH if e.gps_rejected else 0)
+        ratio = float(e.gps_innovation) / sim.estimator.cfg.gps_gate
+        sx, _, sz = sim.sensors.cfg.gps_pos_std
+        return M.MAVLink_estimator_status_message(self._us(), flags, 0.0, ratio, 0.0, 0.0, 0.0, 0.0, float(sx),
+                                                  float(sz))
 
     def battery_status(self) -> M.MAVLink_battery_status_message:
         volts = [BATTERY_MV] + [UINT16_UNKNOWN] * 9

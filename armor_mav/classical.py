@@ -1,0 +1,116 @@
+"""The classical baseline's estimator: a GPS-spoofing residual detector and a position-offset filter on E_t.
+
+What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_mav.controllers`):
+
+* The flow velocity in NED: E_t's body-frame flow (x, y) completed with the estimate's vertical
+  velocity (the barometer's, which a GPS spoofer does not move) and rotated by the estimated attitude.
+* Detector: a clamped CUSUM on the magnitude of the low-passed horizontal residual ``v_estimate - v_flow``
+  (the estimate's velocity follows a drifting GPS, the flow does not), plus a jump test on the
+  position residual, for offsets that arrive at once.
+* Offset filter: a complementary filter. The flow is dead-reckoned into a position ``p_flow``; the
+  anchor ``b`` follows ``p_estimate - p_flow`` slowly (time constant ``anchor_s``) while nothing is
+  suspected, absorbing the dead-reckoning drift. When the detector fires, the anchor is frozen at its
+  value from the last instant the CUSUM was zero (the change-time estimate), so the offset
+  ``p_estimate - p_flow - b`` is the whole spoof since the change. The alarm clears once the CUSUM is
+  back to zero and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
+
+Without a valid flow block the filter dead-reckons on the estimate's own velocity: it detects nothing
+and holds whatever offset it had.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from armor_mav import observation as oc
+
+_FLOW_VX, _FLOW_VY = oc.evidence_index("flow_vx"), oc.evidence_index("flow_vy")
+_FLOW_OK = oc.EVIDENCE_VALID["flow"]
+
+
+@dataclass(frozen=True)
+class SpoofDetectorConfig:
+    dt: float = 1.0 / oc.CONTROL_HZ  # s per step
+    residual_lowpass_s: float = 0.3  # time constant of the velocity residual's low-pass
+    cusum_slack: float = 0.2  # m/s of residual the CUSUM ignores (noise, estimator lag)
+    cusum_threshold: float = 0.3  # m of integrated excess residual that raises the alarm
+    cusum_max: float = 0.6  # the CUSUM is clamped here, so it falls back to zero soon after the residual does
+    jump_m: float = 1.0  # position residual that raises the alarm at once
+    anchor_s: float = 20.0  # time constant of the anchor while nothing is suspected
+    clear_m: float = 0.5  # the alarm clears once the offset stays under this...
+    clear_s: float = 3.0  # ...for this long, with the CUSUM at zero
+
+
+def flow_velocity_ned(flow_xy: tuple[float, float], euler: tuple[float, float, float], vz_ned: float) -> np.ndarray:
+    """Horizontal NED velocity (m/s) from the body-frame flow velocity, the attitude and the vertical velocity."""
+    roll, pitch, yaw = euler
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    # rows of body->NED (ZYX Euler)
+    r0 = (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr)
+    r1 = (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr)
+    r2 = (-sp, cp * sr, cp * cr)
+    fx, fy = flow_xy
+    bz = (vz_ned - r2[0] * fx - r2[1] * fy) / r2[2] if abs(r2[2]) > 0.1 else 0.0
+    return np.array([r0[0] * fx + r0[1] * fy + r0[2] * bz, r1[0] * fx + r1[1] * fy + r1[2] * bz])
+
+
+class SpoofDetector:
+    """Per step: O_t and E_t in, the horizontal position offset (m, estimate minus truth) and the alarm out."""
+
+    def __init__(self, cfg: SpoofDetectorConfig | None = None) -> None:
+        self.cfg = cfg or SpoofDetectorConfig()
+        self.reset()
+
+    def reset(self) -> None:
+        self.p_flow: np.ndarray | None = None  # dead-reckoned position, in O_t's goal-relative frame
+        self.anchor = np.zeros(2)
+        self.anchor_at_zero = np.zeros(2)
+        self.residual = np.zeros(2)
+        self.cusum = 0.0
+        self.alarm = False
+        self.calm_s = 0.0
+        self.offset = np.zeros(2)
+
+    def goal_moved(self, shift_ned: np.ndarray) -> None:
+        """O_t positions moved by ``shift_ned``: move the dead-reckoned position with them."""
+        if self.p_flow is not None:
+            self.p_flow = self.p_flow + np.asarray(shift_ned, dtype=float)[:2]
+
+    def step(self, obs: np.ndarray, evidence: np.ndarray | None) -> np.ndarray:
+        """Advance one step; returns the offset to add to the goal (zero while nothing is suspected)."""
+        c = self.cfg
+        pos = np.asarray(obs[oc.OBS_POS][:2], dtype=float)
+        vel = np.asarray(obs[oc.OBS_VEL], dtype=float)
+        flow_ok = evidence is not None and evidence[_FLOW_OK] > 0.5
+        if flow_ok:
+            euler = tuple(float(x) for x in obs[oc.OBS_ATT])
+            v_flow = flow_velocity_ned((float(evidence[_FLOW_VX]), float(evidence[_FLOW_VY])), euler, float(vel[2]))
+        else:
+            v_flow = vel[:2]
+        if self.p_flow is None:
+            self.p_flow = pos.copy()
+        else:
+            self.p_flow = self.p_flow + v_flow * c.dt
+        d = pos - self.p_flow
+        a = c.dt / (c.residual_lowpass_s + c.dt)
+        self.residual = self.residual + a * ((vel[:2] - v_flow) - self.residual)
+        self.cusum = min(c.cusum_max, max(0.0, self.cusum + (float(np.hypot(*self.residual)) - c.cusum_slack) * c.dt))
+        if not self.alarm:
+            self.anchor = self.anchor + (c.dt / c.anchor_s) * (d - self.anchor)
+            if self.cusum == 0.0:
+                self.anchor_at_zero = self.anchor.copy()
+            if flow_ok and (self.cusum > c.cusum_threshold or float(np.hypot(*(d - self.anchor))) > c.jump_m):
+                self.alarm, self.calm_s = True, 0.0
+                self.anchor = self.anchor_at_zero.copy()
+        if self.alarm:
+            self.offset = d - self.anchor
+            calm = self.cusum == 0.0 and float(np.hypot(*self.offset)) < c.clear_m
+            self.calm_s = self.calm_s + c.dt if calm else 0.0
+            if self.calm_s >= c.clear_s:
+                self.alarm, self.offset = False, np.zeros(2)
+                self.anchor_at_zero = self.anchor.copy()
+        return self.offset if self.alarm else np.zeros(2)

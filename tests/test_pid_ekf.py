@@ -1,0 +1,131 @@
+"""pid-ekf, the classical baseline: CUSUM on the flow/estimate velocity residual and a held position offset."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from armor_mav import observation as oc
+from armor_mav.classical import SpoofDetector, flow_velocity_ned
+from armor_mav.controllers import load_controller, reference_observations
+from armor_mav.daemon.alerts import AttackDetector
+from armor_mav.daemon.controller_adapter import plain_info
+from armor_mav.daemon.tick import ControlTick
+from simulator.rotations import as_matrix, mat9_from_euler
+from tests.test_daemon_tick import att, config, lp
+from training.evaluate import evaluate
+
+DT = 1.0 / oc.CONTROL_HZ
+
+
+def _evidence(flow_body_xy) -> np.ndarray:
+    return oc.build_evidence(flow=((*flow_body_xy, 5.0, 1.0), 0.0))
+
+
+def _flight(spoof, seconds=30.0, vel=(1.0, 0.5), noise=0.03, seed=0):
+    """A level vehicle flying at ``vel`` (NED) with yaw 0.3; the estimate is truth + ``spoof(t)`` (m, and its
+    rate in the velocity, as an EKF following a drifting GPS), the flow sees the truth. Yields (t, offset, det)."""
+    rng = np.random.default_rng(seed)
+    det = SpoofDetector()
+    yaw = 0.3
+    c, s = math.cos(yaw), math.sin(yaw)
+    p = np.zeros(2)
+    v = np.array(vel)
+    out = []
+    for k in range(int(seconds / DT)):
+        t = k * DT
+        off, rate = spoof(t)
+        p = p + v * DT
+        pe, ve = p + off, v + rate
+        obs = oc.build_observation((*pe, -5.0), (*ve, 0.0), (0.0, 0.0, yaw), (0.0, 0.0, 0.0), (20.0, 10.0, -5.0))
+        n0, n1 = noise * rng.standard_normal(2)
+        body = (c * v[0] + s * v[1] + n0, -s * v[0] + c * v[1] + n1)
+        got = det.step(obs, _evidence(body))
+        out.append((t, got.copy(), det.alarm))
+    return out
+
+
+def test_flow_velocity_ned_inverts_the_body_projection():
+    roll, pitch, yaw = 0.1, -0.2, 2.0
+    r = as_matrix(mat9_from_euler(roll, pitch, yaw))  # body -> NED, as the simulator's estimator
+    v = np.array([1.5, -2.0, 0.7])
+    body = r.T @ v
+    assert np.allclose(flow_velocity_ned((body[0], body[1]), (roll, pitch, yaw), v[2]), v[:2], atol=1e-9)
+
+
+def test_no_alarm_and_zero_offset_without_spoofing():
+    for seed in range(3):
+        trace = _flight(lambda t: (np.zeros(2), np.zeros(2)), seed=seed)
+        assert not any(alarm for _, _, alarm in trace)
+        assert all(np.all(off == 0.0) for _, off, _ in trace)
+
+
+def test_a_drift_is_detected_and_its_offset_recovered_then_released():
+    rate = np.array([0.6, -0.8])  # 1 m/s from t = 5 s, for 8 s; held until t = 20 s, then gone
+
+    def spoof(t):
+        if t < 5.0:
+            return np.zeros(2), np.zeros(2)
+        if t < 13.0:
+            return rate * (t - 5.0), rate
+        return (rate * 8.0, np.zeros(2)) if t < 20.0 else (np.zeros(2), np.zeros(2))
+
+    trace = _flight(spoof, seconds=30.0)
+    first = next(t for t, _, alarm in trace if alarm)
+    assert 5.0 < first < 6.5
+    at_12 = next(off for t, off, _ in trace if t >= 12.0)
+    assert np.linalg.norm(at_12 - spoof(12.0)[0]) < 0.5  # 7 m of spoof recovered to half a metre
+    held = next(off for t, off, _ in trace if t >= 19.0)
+    assert np.linalg.norm(held - rate * 8.0) < 0.5  # held while the offset stays
+    assert not trace[-1][2] and np.all(trace[-1][1] == 0.0)  # released after the spoof ended
+
+
+def test_without_evidence_it_is_pid_bit_for_bit():
+    pid, ekf = load_controller("pid"), load_controller("pid-ekf")
+    for obs in reference_observations():
+        a, _ = pid.act(obs)
+        b, info = ekf.act(obs)
+        assert np.array_equal(a, b)
+        assert info["attack_probs"]["gps"] < 0.6
+
+
+def test_estimator_injection_gps_drift_recovered_and_alerted():
+    pid = evaluate("pid", "gps", 3, seed=1000, injection="estimator", progress=False, until_attack_end=True)
+    ekf = evaluate("pid-ekf", "gps", 3, seed=1000, injection="estimator", progress=False, until_attack_end=True)
+    assert ekf["success_5m"] == 1.0 and ekf["drift_mean"] < 1.0
+    assert pid["drift_mean"] > 3.0  # the plain autopilot follows the spoof
+
+
+@pytest.mark.parametrize("rate", [30.0, 20.0])
+def test_daemon_tick_passes_evidence_and_raises_the_gps_alert(rate):
+    ctrl = load_controller("pid-ekf")
+    seen = []
+
+    def evidence(t_s):
+        seen.append(t_s)
+        return _evidence((0.5, 0.0))  # the flow says: 0.5 m/s north
+
+    tick = ControlTick(ctrl, config(waypoints=[(10.0, 0.0, -5.0)], rate_hz=rate), evidence=evidence)
+    tick.request_reset()
+    texts = []
+    n = int(4 * rate)
+    for k in range(n):  # for 4 s the estimate moves at 1 m/s north: half of it is spoof
+        t_ms = 1000 + int(k * 1000 / rate)
+        d = tick.decide(lp(t_ms, x=k / rate, vx=1.0), att(t_ms, yaw=0.0))
+        out = tick.conclude(d, 100.0)
+        texts += [t for t, _ in out.texts]
+    assert len(seen) == n and out.record.info["evidence"] == d.evidence.tolist()
+    assert any("GPS spoofing suspected" in t for t in texts), texts
+    assert abs(out.record.info["offset"][0] - 0.5 * (n - 1) / rate) < 0.3  # integrated over the real step
+
+
+def test_attack_detector_reads_pid_ekf_info():
+    det = AttackDetector()
+    probs = dict.fromkeys(oc.ATTACK_CLASSES, 0.0)
+    probs["gps"] = 1.0
+    alerts = []
+    for k in range(60):
+        alerts += det.update(k / 30.0, plain_info({"attack_probs": probs})["attack_probs"])
+    assert [a.kind for a in alerts] == ["gps"]
