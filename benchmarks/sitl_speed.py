@@ -1,6 +1,6 @@
 """How fast ``armor-mav sitl`` runs with every default stream on, against the bare simulation.
 
-    .venv/bin/python benchmarks/sitl_speed.py [--sim-seconds 60]
+    .venv/bin/python benchmarks/sitl_speed.py [--sim-seconds 60] [--signing-key FILE]
 
 Measured in one run, on this machine:
   1. bare in-process ``Simulation.step`` (no MAVLink): its real-time factor is the ceiling;
@@ -47,7 +47,7 @@ def bare_rtf(sim_seconds: float) -> float:
     return sim_seconds / wall
 
 
-def sitl_run(speed: float, sim_seconds: float) -> dict:
+def sitl_run(speed: float, sim_seconds: float, signing_key: str | None = None) -> dict:
     api_bind, api_remote, gcs_bind, gcs_remote = free_udp_ports(4)
     listeners = []
     for port in (api_remote, gcs_remote):
@@ -59,10 +59,17 @@ def sitl_run(speed: float, sim_seconds: float) -> dict:
     cmd = [sys.executable, "-m", "armor_mav.cli", "sitl", "--speed", str(speed), "--duration", str(sim_seconds),
            "--quiet", "--truth-on-companion", "--api-link", f"{api_bind}:{api_remote}",
            "--gcs-link", f"{gcs_bind}:{gcs_remote}"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     probe = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
-    request = probe.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
-                                        mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0).pack(probe)
+    if signing_key:
+        from simulator.sitl.signing import read_key_file, set_key
+
+        cmd += ["--signing-key", signing_key]
+        set_key(probe.signing, read_key_file(signing_key), link_id=5)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+
+    def request() -> bytes:  # packed anew each time: a signed frame sent twice is a replay
+        return probe.command_long_encode(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                         mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0).pack(probe)
     nan = float("nan")
     fly = [probe.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(probe),
            probe.command_long_encode(1, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, *[nan] * 7).pack(probe)]
@@ -101,7 +108,7 @@ def sitl_run(speed: float, sim_seconds: float) -> dict:
                 listeners[0].sendto(f, ("127.0.0.1", api_bind))
             fly = []
         if first is not None and now >= next_probe and sent_at is None:
-            listeners[0].sendto(request, ("127.0.0.1", api_bind))
+            listeners[0].sendto(request(), ("127.0.0.1", api_bind))
             sent_at, next_probe = now, now + 0.05
     out = proc.stdout.read()
     for s in listeners:
@@ -115,13 +122,14 @@ def sitl_run(speed: float, sim_seconds: float) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-seconds", type=float, default=60.0)
+    ap.add_argument("--signing-key", metavar="FILE", help="run the SITL with MAVLink 2 signing (and sign the probes)")
     args = ap.parse_args()
     with tqdm(total=3, desc="sitl benchmark", unit="phase") as bar:
         bare = bare_rtf(min(args.sim_seconds, 30.0))
         bar.update()
-        flat = sitl_run(1000.0, args.sim_seconds)
+        flat = sitl_run(1000.0, args.sim_seconds, args.signing_key)
         bar.update()
-        x20 = sitl_run(20.0, min(args.sim_seconds, 30.0))
+        x20 = sitl_run(20.0, min(args.sim_seconds, 30.0), args.signing_key)
         bar.update()
     print(f"\nbare Simulation.step, hovering (no MAVLink): x{bare:6.1f} real time")
     for r in (flat, x20):

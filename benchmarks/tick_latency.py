@@ -11,12 +11,14 @@ Latency is measured inside the daemon from the moment the datagram that complete
 * ``act``: the controller alone at the control rate.
 
     .venv/bin/python benchmarks/tick_latency.py [--controller armor] [--seconds 20] [--weights-dir DIR]
+        [--signing-key FILE]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import os
 import resource
 import subprocess
@@ -31,13 +33,14 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from armor_mav.daemon.config import DaemonConfig  # noqa: E402
-from armor_mav.daemon.connection import MavlinkConnection, parse_url  # noqa: E402
+from armor_mav.daemon.connection import LinkSigning, MavlinkConnection, parse_url  # noqa: E402
 from armor_mav.daemon.controller_adapter import fast_act, load  # noqa: E402
 from armor_mav.daemon.phases import ACTIVE  # noqa: E402
 from armor_mav.daemon.sender import position_target  # noqa: E402
 from armor_mav.daemon.service import Daemon, realtime_priority  # noqa: E402
 from armor_mav.launcher import SitlProcess  # noqa: E402
 from armor_mav.observation import CONTROL_HZ, HISTORY_LEN  # noqa: E402
+from armor_mav.signing_key import read_key_file  # noqa: E402
 
 RECEIVER = """
 import socket, sys
@@ -64,11 +67,12 @@ def pin(core: int) -> str:
         return "not pinned"
 
 
-def ref_send(n: int) -> list[float]:
+def ref_send(n: int, signing: LinkSigning | None = None) -> list[float]:
     """Bare pymavlink encode + send to a receiver process, at the control rate."""
     rx = subprocess.Popen([sys.executable, "-c", RECEIVER], stdout=subprocess.PIPE, text=True)
     port = int(rx.stdout.readline())
-    link = MavlinkConnection(parse_url(f"udpout:127.0.0.1:{port}"))
+    url = parse_url(f"udpout:127.0.0.1:{port}")
+    link = MavlinkConnection(dataclasses.replace(url, signing=signing))
     out = []
     for i in tqdm(range(n), desc="reference: encode+send", leave=False):
         t = time.perf_counter()
@@ -98,7 +102,7 @@ def ref_act(ctrl, n: int) -> list[float]:
     return out
 
 
-def fly_daemon_against_sitl(ctrl, name: str, seconds: float, log_dir: Path) -> dict:
+def fly_daemon_against_sitl(ctrl, name: str, seconds: float, log_dir: Path, signing_key: str | None = None) -> dict:
     """The in-process daemon flying a real-time ``armor-mav sitl`` (on core 1); latencies of the measured ticks."""
     usage: dict = {}
 
@@ -121,9 +125,12 @@ def fly_daemon_against_sitl(ctrl, name: str, seconds: float, log_dir: Path) -> d
         task.cancel()
         return code
 
-    with SitlProcess(quiet=True, cwd=REPO) as sitl:
+    extra = ["--signing-key", signing_key] if signing_key else []
+    signing = LinkSigning(read_key_file(signing_key), require_signed=True) if signing_key else None
+    with SitlProcess(quiet=True, cwd=REPO, extra_args=extra) as sitl:
         _pin_child(sitl.pid, 1)
-        cfg = DaemonConfig(url=parse_url(sitl.connect_url), controller=name, waypoints=[(15.0, 5.0, -5.0)],
+        url = dataclasses.replace(parse_url(sitl.connect_url), signing=signing)
+        cfg = DaemonConfig(url=url, controller=name, waypoints=[(15.0, 5.0, -5.0)],
                            takeoff_alt=3.0, log_dir=log_dir, verbose=False)
         d = Daemon(cfg, ctrl)
         code = asyncio.run(run_daemon_measuring(d))
@@ -148,15 +155,17 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="seconds of offboard flight measured")
     ap.add_argument("--realtime", action="store_true", help="run the daemon at SCHED_FIFO priority")
     ap.add_argument("--log-dir", default="/tmp/armor-bench-logs")
+    ap.add_argument("--signing-key", metavar="FILE",
+                    help="MAVLink 2 signing on both sides (sitl --signing-key, connect --require-signed)")
     args = ap.parse_args()
     where = pin(0)
     if args.realtime:
         where += ", " + realtime_priority()
     ctrl = load(args.controller, args.weights_dir)
     n_ref = int(min(args.seconds, 10) * CONTROL_HZ)
-    send = ref_send(n_ref)
+    send = ref_send(n_ref, LinkSigning(read_key_file(args.signing_key)) if args.signing_key else None)
     act = ref_act(ctrl, n_ref)
-    f = fly_daemon_against_sitl(ctrl, args.controller, args.seconds, Path(args.log_dir))
+    f = fly_daemon_against_sitl(ctrl, args.controller, args.seconds, Path(args.log_dir), args.signing_key)
     s50, s99 = pct(send)
     a50, a99 = pct(act)
     t50, t99 = pct(f["latency"])

@@ -107,6 +107,7 @@ def test_forged_stream_neither_steers_nor_ends_nor_takes_over_the_flight(tmp_pat
     assert "flew for 12 s" in out and "yield" not in out
     assert sent[0] > 100
     fd = read_flight(d.mcap())
+    assert fd.metadata["result"]["wrong_sender"] > 100  # every forged frame refused, and counted
     ticks = fd.on("/armor/tick")
     assert len(ticks) >= 12 * 30 - 5  # the whole --fly-for, on the real clock
     assert max(m.data["t_boot"] for m in ticks) < 1000  # never the forged clock

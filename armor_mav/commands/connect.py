@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -47,6 +48,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fence-radius", type=float, default=100.0, help="geofence radius around the origin (m)")
     p.add_argument("--fence-alt", type=float, default=60.0, help="geofence ceiling (m)")
     p.add_argument("--discover-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: sign everything sent with the key in FILE ('armor-mav key new FILE')")
+    p.add_argument("--require-signed", action="store_true",
+                   help="with --signing-key: drop (and count) telemetry that is not signed with the key")
     p.add_argument("--realtime", action="store_true", help="run at real-time priority (SCHED_FIFO) if allowed")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=run)
@@ -84,13 +89,19 @@ def load_mission(path: str) -> dict:
 def run(args: argparse.Namespace) -> int:
     from armor_mav.daemon.alerts import AlertConfig
     from armor_mav.daemon.config import DaemonConfig
-    from armor_mav.daemon.connection import parse_url
+    from armor_mav.daemon.connection import LinkSigning, parse_url
     from armor_mav.daemon.controller_adapter import describe, is_learned, load
     from armor_mav.daemon.safety import SafetyConfig
     from armor_mav.daemon.service import realtime_priority, run_daemon
     from armor_mav.observation import CONTROL_HZ
 
     url = parse_url(args.url)
+    if args.require_signed and not args.signing_key:
+        raise ValueError("--require-signed needs --signing-key FILE")
+    if args.signing_key:
+        from armor_mav.signing_key import read_key_file
+
+        url = dataclasses.replace(url, signing=LinkSigning(read_key_file(args.signing_key), args.require_signed))
     radius = args.acceptance_radius
     if args.mission:
         m = load_mission(args.mission)

@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--truth-on-companion", action="store_true",
                    help="also publish ground truth (HIL_STATE_QUATERNION, ATK_STATE) on the API link")
     s.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    s.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: sign everything sent and refuse unsigned commands, setpoints, "
+                        "parameter sets and mode changes (key file from 'armor-mav key new FILE')")
     s.add_argument("--quiet", action="store_true", help="do not print events")
     s.set_defaults(func=run)
 
@@ -45,9 +48,11 @@ def run(args: argparse.Namespace) -> int:
     from simulator.sitl import DEFAULT_HOME, LinkSpec, SitlConfig, SitlServer, parse_link
     from simulator.sitl.geo import parse_home
     from simulator.sitl.server import stdout_log
+    from simulator.sitl.signing import read_key_file
 
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be positive, got {args.duration}")
+    key = read_key_file(args.signing_key) if args.signing_key else None  # ValueError: a one-line error
     api = parse_link(args.api_link, "api")
     links = [LinkSpec(api.bind_port, api.remote_port, "onboard", args.truth_on_companion, "api")]
     if args.gcs_link != "off":
@@ -59,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
                      lockstep_period=args.lockstep_period, lockstep_timeout=args.lockstep_timeout,
                      scenario=args.scenario, home=parse_home(args.home) if args.home else DEFAULT_HOME,
                      seed=args.seed, injection=args.injection, links=tuple(links), duration=args.duration,
-                     log=None if args.quiet else stdout_log)
+                     log=None if args.quiet else stdout_log, signing_key=key)
     server = SitlServer(cfg)
 
     def stop(signum, frame) -> None:
@@ -69,8 +74,9 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, stop)
     timing = "lockstep" if args.lockstep else f"speed x{args.speed:g}"
     ports = ", ".join(f"{lk.name} {lk.bind_port}->{lk.remote_port}{' +truth' if lk.truth else ''}" for lk in links)
+    signed = "; MAVLink 2 signing on" if key else ""
     print(f"armor-mav sitl ready: {args.airframe}, {timing}, seed {args.seed}, home {cfg.home.lat:.6f},"
-          f"{cfg.home.lon:.6f},{cfg.home.alt:.1f}; links {ports}", flush=True)
+          f"{cfg.home.lon:.6f},{cfg.home.alt:.1f}; links {ports}{signed}", flush=True)
     try:
         server.run()
     finally:

@@ -3,6 +3,10 @@
 Received bytes are parsed by pymavlink with robust parsing, so garbage becomes BAD_DATA
 instead of an exception; on a UDP server link only peers that sent a valid MAVLink
 packet are answered, so a stray sender cannot pull our setpoints towards itself.
+
+MAVLink 2 signing (``LinkUrl.signing``) is pymavlink's: everything we send is signed, and with
+``require_signed`` a frame without a valid signature (none, wrong, or a replay) comes back as a
+BAD_DATA, counted in ``bad_packets`` and ``signing_rejected``, never as telemetry.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ import re
 import socket
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink import mavutil
@@ -25,15 +29,27 @@ AUTOPILOT_COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 MAX_DATAGRAM = 4096  # bytes; PX4 packs frames into datagrams of about 1.4 kB, MAVSDK reads 2 kB
 
 _HOSTPORT = re.compile(r"^(?P<host>[A-Za-z0-9.\-]+):(?P<port>\d{1,5})$")
+SIGNING_LINK_ID = 0  # the signing link id of what we send
+_SIGNATURE_ERROR = "Invalid signature"  # pymavlink's BAD_DATA reason for a frame refused for its signature
+SIGNING_EPOCH = 1420070400  # 2015-01-01 UTC: signing timestamps count 10 us ticks from here
+
+
+@dataclass(frozen=True)
+class LinkSigning:
+    """MAVLink 2 signing on a link: the 32-byte secret, and whether unsigned telemetry is dropped."""
+
+    key: bytes = field(repr=False)
+    require_signed: bool = False
 
 
 @dataclass(frozen=True)
 class LinkUrl:
-    """A checked connection string, in pymavlink's spelling."""
+    """A checked connection string, in pymavlink's spelling (and the link's signing, if any)."""
 
     device: str  # what mavutil.mavlink_connection() gets
     kind: str  # udpin, udpout, tcp, tcpin, serial
     baud: int = 115200
+    signing: LinkSigning | None = field(default=None, compare=False)
 
     def __str__(self) -> str:
         return self.device
@@ -78,6 +94,27 @@ def parse_url(url: str) -> LinkUrl:
     raise ValueError(f"bad connection URL {url!r}: unknown scheme {scheme!r} (use udpin, udpout, tcp, tcpin, serial)")
 
 
+class _SigningParser(apm.MAVLink):
+    """pymavlink's parser, except that a frame whose signature fails does not move its stream's timestamp
+    (pymavlink records it before checking, so one forged far-future frame would make every genuine
+    frame of that stream look like a replay)."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        before = self.signing.stream_timestamps.get(stream)
+        ok = super().check_signature(msgbuf, srcSystem, srcComponent)
+        if not ok:
+            if before is None:
+                self.signing.stream_timestamps.pop(stream, None)
+            else:
+                self.signing.stream_timestamps[stream] = before
+        return ok
+
+
+def _accept_unsigned(mav: Any, msg_id: int) -> bool:
+    return True  # signing on, but unsigned telemetry not refused (no --require-signed)
+
+
 class MavlinkConnection:
     """A pymavlink connection used without blocking: :meth:`messages` yields what is waiting."""
 
@@ -91,9 +128,12 @@ class MavlinkConnection:
             raise ValueError(f"cannot open {url.device}: {e}") from e
         # always MAVLink 2 with the ArduPilot dialect (a superset of common), without touching
         # pymavlink's process-wide dialect switch
-        self.mav = apm.MAVLink(self.conn, srcSystem=sysid, srcComponent=COMP_ID)
+        self.mav = _SigningParser(self.conn, srcSystem=sysid, srcComponent=COMP_ID)
         self.mav.robust_parsing = True
         self.conn.mav = self.mav
+        if url.signing is not None:  # pymavlink's signing; the timestamp starts at the wall clock
+            self.conn.setup_signing(url.signing.key, sign_outgoing=True, link_id=SIGNING_LINK_ID,
+                                    allow_unsigned_callback=None if url.signing.require_signed else _accept_unsigned)
         self.conn.WIRE_PROTOCOL_VERSION = "2.0"
         self.conn.first_byte = False
         self._udp_server = isinstance(self.conn, mavutil.mavudp) and self.conn.udp_server
@@ -102,6 +142,7 @@ class MavlinkConnection:
         self._set_nonblocking()
         self.bytes_in = 0
         self.bad_packets = 0
+        self.signing_rejected = 0  # of bad_packets: refused for a missing, wrong or replayed signature
         self.eof = False  # a TCP peer closed the connection
 
     def _set_nonblocking(self) -> None:
@@ -149,6 +190,8 @@ class MavlinkConnection:
                 chunk = b""
                 if m.get_type() == "BAD_DATA":
                     self.bad_packets += 1
+                    if getattr(m, "reason", None) == _SIGNATURE_ERROR:
+                        self.signing_rejected += 1
                 m._armor_addr, m._armor_rx = addr, rx
                 yield m
 
@@ -193,6 +236,9 @@ class MavlinkConnection:
 
     def send(self, msg: Any) -> None:
         """Encode and send one message (silently dropped when no peer is known yet)."""
+        signing = self.mav.signing
+        if signing.sign_outgoing:  # never behind the wall clock, or a new peer takes us for a replay
+            signing.timestamp = max(signing.timestamp, int((time.time() - SIGNING_EPOCH) * 100_000))
         self.mav.send(msg)
 
     def close(self) -> None:

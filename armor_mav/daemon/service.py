@@ -312,7 +312,9 @@ class Daemon:
                         "latency_p99_us": float(np.percentile(lat, 99)),
                         "alerts": [a.text for a in self.tick.alerts], "safety_holds": self.tick.safety.holds,
                         "guard_holds": self.guard.holds,
-                        "bad_packets": self.link.bad_packets,
+                        "bad_packets": self.link.bad_packets, "signing_rejected": self.link.signing_rejected,
+                        "wrong_sender": self.state.wrong_sender, "clock_refused": self.state.clock_refused,
+                        "clock_restarts": self.state.clock_restarts,
                         "log": str(self.recorder.paths[0]) if self.recorder.paths else None}
         if len(self.recorder.paths) > 1:
             self.summary["log_parts"] = [str(p) for p in self.recorder.paths]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from simulator.sitl.geo import GeoOrigin
 from simulator.sitl.transport import LinkSpec
@@ -32,6 +32,11 @@ class SitlConfig:
     duration: float | None = None  # stop after this much simulated time
     max_chunk_steps: int = 8
     log: Callable[[str], None] | None = None
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing on every link (signing.py)
+
+    def __post_init__(self) -> None:
+        if self.signing_key is not None:
+            self.links = tuple(replace(s, signing_key=self.signing_key) for s in self.links)
 
     def validate(self) -> None:
         """Raise ValueError, with a message for the command line, on a setting that cannot run."""
@@ -41,6 +46,8 @@ class SitlConfig:
             raise ValueError(f"--lockstep-period must be in [0.001, 1] s, got {self.lockstep_period}")
         if self.lockstep_timeout < 0:
             raise ValueError(f"--lockstep-timeout must be >= 0, got {self.lockstep_timeout}")
+        if self.signing_key is not None and (len(self.signing_key) != 32 or not any(self.signing_key)):
+            raise ValueError("the signing key must be 32 bytes, not all zero")
         if not self.links:
             raise ValueError("at least one link is needed")
         ports = [s.bind_port for s in self.links]

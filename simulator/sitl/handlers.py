@@ -3,7 +3,10 @@
 Messages addressed to another system or component are ignored, as PX4 does. The handlers change
 the :class:`~simulator.sitl.state.SitlState` and answer through an :class:`~simulator.sitl.transport.Outgoing`;
 COMMAND_LONG / COMMAND_INT go to :class:`~simulator.sitl.mav_commands.Commands`. Input that is refused
-is counted in ``state.refusals`` and announced by :meth:`Handlers.refuse`.
+is counted in ``state.refusals`` and announced by :meth:`Handlers.refuse`, and so is a frame the link
+refused for its signature (a ``SigningRefusal``, :mod:`simulator.sitl.signing`). SETUP_SIGNING installs
+the key it carries on every link, as PX4 does, whenever it reaches a handler: while signing is on only
+a SETUP_SIGNING signed with the current key gets here; with signing off, any does.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from simulator.sitl.messages import MessageBuilders
 from simulator.sitl.param_effects import apply_param
 from simulator.sitl.params import BY_NAME, PARAMS, decode_value
 from simulator.sitl.setpoints import SetpointError, attitude_target, position_target_global, position_target_local
+from simulator.sitl.signing import REFUSED
 from simulator.sitl.state import SitlState
 from simulator.sitl.transport import COMPONENT_ID, SYSTEM_ID, Outgoing
 
@@ -62,7 +66,7 @@ class Handlers:
             "SET_ATTITUDE_TARGET": self.on_attitude_target, "SET_MODE": self.on_set_mode,
             "TIMESYNC": self.on_timesync, "PING": self.on_ping, "MISSION_REQUEST_LIST": self.on_mission_request_list,
             "MISSION_CLEAR_ALL": self.on_mission_clear, "MISSION_COUNT": self.on_mission_count,
-            "FILE_TRANSFER_PROTOCOL": self.on_ftp,
+            "FILE_TRANSFER_PROTOCOL": self.on_ftp, "SETUP_SIGNING": self.on_setup_signing,
         }
 
     def send(self, msg) -> None:
@@ -70,6 +74,10 @@ class Handlers:
         self.out.send(self.link, msg)
 
     def handle(self, link_index: int, m) -> None:
+        if m.get_type() == REFUSED:  # whatever system it claims to be from
+            self.link = link_index
+            self.on_signing_refused(m)
+            return
         if m.get_srcSystem() == SYSTEM_ID and m.get_srcComponent() == COMPONENT_ID:
             return  # our own traffic echoed back
         fn = self.messages.get(m.get_type())
@@ -91,6 +99,18 @@ class Handlers:
                 self.out.statustext(text, M.MAV_SEVERITY_WARNING)
             else:
                 self.out.log(text)
+
+    # ------------------------------------------------------------------ signing
+    def on_signing_refused(self, m) -> None:
+        what = "unsigned" if m.kind == "unsigned" else "badly signed or replayed"
+        self.refuse(m.kind, m.kind, f"signing: refused {what} {m.msg_name} from {m.src[0]}/{m.src[1]}")
+
+    def on_setup_signing(self, m) -> None:
+        key = bytes(m.secret_key)
+        off = not any(key)  # all zeros: signing off (PX4 also needs initial_timestamp 0; we do not)
+        self.out.set_signing_key(None if off else key, m.initial_timestamp)
+        who = f"{m.get_srcSystem()}/{m.get_srcComponent()}"
+        self.out.statustext(f"signing {'off' if off else 'key changed'} by {who}", M.MAV_SEVERITY_NOTICE)
 
     # ------------------------------------------------------------------ commands and modes
     def on_command_long(self, m) -> None:

@@ -10,7 +10,10 @@ Kinds (``KINDS``), in the order the summary lists them:
 - ``setpoint``: an offboard setpoint refused (non-finite or out-of-bounds field, or a form PX4 drops);
 - ``command``: a COMMAND_LONG / COMMAND_INT denied for its parameters;
 - ``param``: a PARAM_SET refused (unknown name, non-finite, out of range, read-only, invalid attack);
-- ``error``: a message whose handling raised (answered FAILED where it has an answer): a SITL bug.
+- ``error``: a message whose handling raised (answered FAILED where it has an answer): a SITL bug;
+- ``unsigned`` / ``bad_signature`` (only while MAVLink 2 signing is on, :mod:`simulator.sitl.signing`):
+  a frame without a signature (other than HEARTBEAT, RADIO_STATUS), or with one that is wrong or a
+  replay; listed in the summary once signing is on.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from collections.abc import Callable
 
 KINDS = ("oversized", "malformed", "unknown", "setpoint", "command", "param", "error")
 LINK_KINDS = KINDS[:3]  # counted by the links themselves, before any handler sees the message
+SIGNING_KINDS = ("unsigned", "bad_signature")
 REPORT_INTERVAL = 1.0  # wall s between two STATUSTEXTs for the same reason
 
 
@@ -28,7 +32,8 @@ class Refusals:
     """Counters of refused input, totals by kind and per link, and the STATUSTEXT rate limit."""
 
     def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
-        self.totals: Counter[str] = Counter(dict.fromkeys(KINDS, 0))
+        self.totals: Counter[str] = Counter(dict.fromkeys(KINDS + SIGNING_KINDS, 0))
+        self.signing = False  # set once a link signs: the summary then lists SIGNING_KINDS too
         self.per_link: dict[str, Counter[str]] = {}
         self._clock = clock
         self._last_report: dict[str, float] = {}
@@ -61,5 +66,7 @@ class Refusals:
         return sum(counts[k] for k in kinds)
 
     def summary(self) -> str:
-        """``refused input: 0 oversized, 3 malformed, ...`` (every kind, in ``KINDS`` order)."""
-        return "refused input: " + ", ".join(f"{self.totals[k]} {k}" for k in KINDS)
+        """``refused input: 0 oversized, 3 malformed, ...`` (every kind, in ``KINDS`` order, then
+        ``SIGNING_KINDS`` if signing is or was on)."""
+        kinds = KINDS + SIGNING_KINDS if self.signing or any(self.totals[k] for k in SIGNING_KINDS) else KINDS
+        return "refused input: " + ", ".join(f"{self.totals[k]} {k}" for k in kinds)

@@ -7,6 +7,9 @@ parser. :class:`Outbox` is what the rest of the SITL sends through.
 Incoming datagrams over ``MAX_DATAGRAM_IN`` bytes are dropped unread; one holding anything but whole,
 valid frames is counted malformed (its whole frames are still handled), and frames of unknown message
 ids are counted and dropped (:mod:`simulator.sitl.refusals`).
+
+With a signing key (``LinkSpec.signing_key``, :mod:`simulator.sitl.signing`) every frame a link sends is
+signed, and a frame pymavlink refuses for its signature is handed on as a ``SigningRefusal``.
 """
 
 from __future__ import annotations
@@ -15,13 +18,14 @@ import socket
 import struct
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator.sitl.input_limits import MAX_DATAGRAM_IN, MAX_DATAGRAMS_PER_PASS
 from simulator.sitl.refusals import LINK_KINDS, Refusals
+from simulator.sitl.signing import SigningParser, SigningRefusal, refusal_of, set_key, sign_frame
 
 SYSTEM_ID, COMPONENT_ID = 1, 1  # who the SITL is (PX4's defaults: MAV_SYS_ID 1, autopilot component 1)
 LOCALHOST = "127.0.0.1"
@@ -52,10 +56,13 @@ def pack_template(msg: mavlink.MAVLink_message) -> bytes:
                          mid >> 16) + payload + b"\0\0")
 
 
-def frame_parser() -> mavlink.MAVLink:
-    """A pymavlink parser for incoming frames (robust: junk comes back as BAD_DATA messages)."""
-    parser = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+def frame_parser(signing: mavlink.MAVLinkSigning | None = None) -> mavlink.MAVLink:
+    """A pymavlink parser for incoming frames (robust: junk comes back as BAD_DATA messages),
+    keeping ``signing`` (key, timestamps, replay window) when given."""
+    parser = SigningParser(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
     parser.robust_parsing = True
+    if signing is not None:
+        parser.signing = signing
     return parser
 
 
@@ -74,6 +81,7 @@ class LinkSpec:
     profile: str  # "onboard" (API/companion) or "normal" (ground station)
     truth: bool  # publish ground truth on this link
     name: str
+    signing_key: bytes | None = field(default=None, repr=False, compare=False)  # MAVLink 2 signing secret
 
 
 def parse_link(text: str, name: str, default_profile: str = "onboard") -> LinkSpec:
@@ -116,6 +124,9 @@ class UdpLink:
         self.seq = 0
         self._out: list[bytearray] = []
         self.parser = frame_parser()
+        self.link_id = 0  # the signing link id of what this link sends
+        if spec.signing_key is not None:
+            self.set_signing_key(spec.signing_key)
         self.sent = 0
         self.received = 0
 
@@ -127,6 +138,17 @@ class UdpLink:
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    @property
+    def signing(self) -> bool:
+        """Whether this link signs what it sends and refuses what is not signed with its key."""
+        return self.parser.signing.secret_key is not None
+
+    def set_signing_key(self, key: bytes | None, initial_timestamp: int = 0) -> None:
+        """Sign with ``key`` from now on (None: signing off); timestamps never go back."""
+        set_key(self.parser.signing, key, self.link_id, initial_timestamp)
+        if key is not None:
+            self.refusals.signing = True
+
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Queue one message (sent at the next :meth:`flush`)."""
         self.queue_frame(pack_template(msg), msg.crc_extra)
@@ -136,9 +158,14 @@ class UdpLink:
         frame = bytearray(template)
         frame[4] = self.seq
         self.seq = (self.seq + 1) & 0xFF
+        signing = self.parser.signing.secret_key is not None
+        if signing:
+            frame[2] = mavlink.MAVLINK_IFLAG_SIGNED  # part of the CRC
         crc = frame_crc(frame, crc_extra)
         frame[-2] = crc & 0xFF
         frame[-1] = crc >> 8
+        if signing:
+            sign_frame(frame, self.parser)
         self._out.append(frame)
         self.sent += 1
 
@@ -190,16 +217,19 @@ class UdpLink:
             else:
                 good = self._parse(data)
                 if good:
-                    self.last_sender = addr
-                    self.received += len(good)
+                    accepted = sum(not isinstance(m, SigningRefusal) for m in good)
+                    if accepted:  # a sender whose every frame was refused is not answered
+                        self.last_sender = addr
+                    self.received += accepted
                     out.extend(good)
             if deadline is not None and time.monotonic() >= deadline:
                 break
         return out
 
     def _parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        """The known, valid messages in one datagram. A datagram with malformed bytes counts once as
-        malformed; in a well-formed one, each frame of an unknown message id counts as unknown."""
+        """The known, valid messages in one datagram (and a ``SigningRefusal`` for each frame refused for its
+        signature). A datagram with malformed bytes counts once as malformed; in a well-formed one, each
+        frame of an unknown message id counts as unknown."""
         try:
             msgs = self.parser.parse_buffer(data) or []
             broken = self.parser.buf_len() > 0  # a truncated frame is waiting for more bytes
@@ -209,14 +239,18 @@ class UdpLink:
         for m in msgs:
             kind = m.get_type()
             if kind == "BAD_DATA":
-                broken = True
+                refused = refusal_of(m)
+                if refused is None:
+                    broken = True
+                else:
+                    good.append(refused)
             elif kind.startswith("UNKNOWN_"):
                 unknown += 1
             else:
                 good.append(m)
         if broken:  # a datagram holds whole frames: never let a broken one swallow the next datagram
             self.refusals.add("malformed", self.spec.name)  # (once, whatever it held)
-            self.parser = frame_parser()
+            self.parser = frame_parser(self.parser.signing)
         elif unknown:
             self.refusals.add("unknown", self.spec.name, unknown)
         return good
@@ -237,6 +271,8 @@ class Outgoing(Protocol):
 
     def log(self, text: str) -> None: ...
 
+    def set_signing_key(self, key: bytes | None, initial_timestamp: int = 0) -> None: ...
+
 
 class Outbox:
     """:class:`Outgoing` over the SITL's links; frames go out at the next :meth:`flush`.
@@ -247,6 +283,8 @@ class Outbox:
     def __init__(self, links: Sequence[UdpLink], sim_time: Callable[[], float],
                  log: Callable[[str], None] | None = None) -> None:
         self.links = list(links)
+        for i, link in enumerate(self.links):  # each link signs as its own stream
+            link.link_id = link.parser.signing.link_id = i
         self._sim_time = sim_time
         self._log = log
         self._text_id = 0
@@ -258,6 +296,11 @@ class Outbox:
         packed = pack_template(msg)
         for link in self.links:
             link.queue_frame(packed, msg.crc_extra)
+
+    def set_signing_key(self, key: bytes | None, initial_timestamp: int = 0) -> None:
+        """Sign (and check signatures) with ``key`` on every link from now on; None turns signing off."""
+        for link in self.links:
+            link.set_signing_key(key, initial_timestamp)
 
     def log(self, text: str) -> None:
         if self._log is not None:
