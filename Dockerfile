@@ -14,7 +14,7 @@ COPY armor_mav armor_mav
 COPY simulator simulator
 COPY training training
 RUN pip install --index-url "$TORCH_INDEX" torch==2.13.0 \
- && pip install . \
+ && pip install ".[sim,train]" \
  && armor-mav --version
 
 RUN mkdir -p /logs

@@ -19,6 +19,22 @@ class UserError(Exception):
     """A problem with what the user gave us: printed as one line, exit status 2."""
 
 
+# A package a sub-command needs that the core install (pip install armor-mav) leaves out -> what it is, the extra.
+EXTRAS = {"pybullet": ("the simulator", "sim"), "gymnasium": ("the simulator", "sim"), "tqdm": ("the simulator", "sim"),
+          "torch": ("torch", "train"), "stable_baselines3": ("the training tools", "train"),
+          "matplotlib": ("matplotlib", "plot")}
+COMMAND_EXTRAS = {"train": ("the training tools", "train")}  # whichever of its packages is missing
+
+
+def missing_extra(command: str, error: ModuleNotFoundError) -> str | None:
+    """The one-line hint for a sub-command that imported a package of an extra that is not installed, or None."""
+    root = (error.name or "").partition(".")[0]
+    if root not in EXTRAS:
+        return None
+    what, extra = COMMAND_EXTRAS.get(command, EXTRAS[root])
+    return f"armor-mav {command} needs {what}: pip install 'armor-mav[{extra}]'"
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="armor-mav", description="ARMOR attack-resilient UAV control over MAVLink")
     ap.add_argument("--version", action="version", version=f"armor-mav {__version__}")
@@ -77,6 +93,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         return 130
+    except ModuleNotFoundError as e:
+        hint = missing_extra(args.command, e)
+        if hint is None:
+            raise
+        print(f"armor-mav: error: {hint}", file=sys.stderr)
+        return 2
     except (UserError, ValueError, FileNotFoundError, OSError) as e:
         print(f"armor-mav: error: {e}", file=sys.stderr)
         return 2

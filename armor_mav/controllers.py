@@ -10,7 +10,10 @@ Names: ``armor`` (student LSTM + policy), ``armor-teacher`` (needs ``act(obs, pr
 ``pid-ekf`` (pid towards the goal plus the GPS offset a classical detector and filter estimate from E_t,
 :mod:`armor_mav.classical`; without E_t it is ``pid``),
 ``armor-zs-gps``, ``armor-zs-gyro``. Learned controllers load their weights from
-``armor_mav/weights/NAME.pt`` (see :mod:`armor_mav.models`).
+``armor_mav/weights/NAME.pt`` with torch (see :mod:`armor_mav.models`), or from its numpy copy ``NAME.npz``
+without torch (``load_controller(name, fmt="npz")``; :mod:`armor_mav.inference` steps every network then).
+The ARMOR family steps numpy copies of its networks either way, so both files give it the same actions bit for
+bit; the torch-stepped ones (baseline-rl, rarl, hrp, armor-teacher) agree to float32 rounding.
 
 Memory: the ARMOR student is a stateful LSTM carried across the whole flight (its state is the
 history), fed O_t and O_t - O_{t-1}.
@@ -18,20 +21,34 @@ history), fed O_t and O_t - O_{t-1}.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import importlib.util
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-from armor_mav import models, weight_files
+from armor_mav import inference, weight_files
 from armor_mav import observation as oc
 from armor_mav.classical import SpoofDetector, SpoofDetectorConfig
-from armor_mav.inference import NumpyPolicy, NumpyStudent
+from armor_mav.inference import NumpyPolicy, NumpyStudent, NumpyTeacherEncoder
 from armor_mav.registry import NAMES
+
+if TYPE_CHECKING:
+    import torch
+
+    from armor_mav import models
 
 _WEIGHT_FILE = {"armor": "armor", "armor-teacher": "armor", "baseline-rl": "baseline-rl", "rarl": "rarl",
                 "hrp": "hrp", "armor-zs-gps": "armor-zs-gps", "armor-zs-gyro": "armor-zs-gyro"}
+# Controllers that step numpy copies of their networks whichever file they load: .pt and .npz give the same actions.
+SAME_ON_BOTH_FORMATS = ("armor", "armor-zs-gps", "armor-zs-gyro")
+FORMATS = ("pt", "npz")
+
+
+def torch_available() -> bool:
+    return importlib.util.find_spec("torch") is not None
 
 
 class Controller:
@@ -40,6 +57,7 @@ class Controller:
     name = "controller"
     needs_privileged = False
     needs_evidence = False  # True: act() passes E_t on (the others never see it)
+    uses_torch = False  # True: _act runs torch modules (under no_grad)
 
     def reset(self) -> None:
         """Start of a flight: forget everything the controller carried over from the last one."""
@@ -59,7 +77,7 @@ class Controller:
                 evidence = np.nan_to_num(evidence, nan=0.0, posinf=0.0, neginf=0.0)
             a, info = self._act_evidence(obs, evidence)
         else:
-            with torch.no_grad():
+            with _no_grad() if self.uses_torch else contextlib.nullcontext():
                 a, info = self._act(obs, privileged)
         return np.clip(np.asarray(a, dtype=np.float64), -1.0, 1.0), info
 
@@ -116,17 +134,74 @@ class PidEkfController(Controller):
         return a, {"attack_probs": probs, "offset": [float(off[0]), float(off[1]), 0.0], "cusum": det.cusum}
 
 
-class ObsPolicyController(Controller):
-    """A PPO policy on scaled O_t (baseline-RL, RARL), optionally behind a feature MLP (``body``)."""
+def _no_grad() -> Any:
+    import torch
 
-    def __init__(self, policy: models.Policy, name: str, body: models.ObsBody | None = None) -> None:
+    return torch.no_grad()
+
+
+class _TorchOps:
+    """What the torch-stepped controllers do between their networks, on tensors."""
+
+    @staticmethod
+    def scale(obs: np.ndarray) -> torch.Tensor:
+        from armor_mav import models
+
+        return models.scale_obs(models.as_tensor(obs))
+
+    @staticmethod
+    def scale_state(obs: np.ndarray, priv: np.ndarray) -> torch.Tensor:
+        from armor_mav import models
+
+        return models.scale_state(models.as_tensor(obs), models.as_tensor(priv))
+
+    @staticmethod
+    def sigmoid(x: Any) -> Any:
+        import torch
+
+        return torch.sigmoid(x)
+
+    @staticmethod
+    def exp(x: Any) -> Any:
+        import torch
+
+        return torch.exp(x)
+
+    clip = staticmethod(lambda a: a.clamp(-1, 1))
+    numpy = staticmethod(lambda a: a.numpy())
+
+
+class _NumpyOps:
+    """The same steps on numpy arrays (:mod:`armor_mav.inference`)."""
+
+    scale = staticmethod(inference.scale_obs)
+    sigmoid = staticmethod(inference.sigmoid)
+    exp = staticmethod(np.exp)
+    clip = staticmethod(lambda a: np.clip(a, -1.0, 1.0))
+    numpy = staticmethod(lambda a: a)
+
+
+def _ops(net: Any) -> type[_TorchOps] | type[_NumpyOps]:
+    numpy_kinds = (NumpyPolicy, NumpyStudent, NumpyTeacherEncoder, inference.NumpyObsBody, inference.NumpySafetyCritic)
+    return _NumpyOps if isinstance(net, numpy_kinds) else _TorchOps
+
+
+class ObsPolicyController(Controller):
+    """A PPO policy on scaled O_t (baseline-RL, RARL), optionally behind a feature MLP (``body``); torch modules
+    or their numpy copies (:mod:`armor_mav.inference`)."""
+
+    def __init__(self, policy: models.Policy | NumpyPolicy, name: str,
+                 body: models.ObsBody | inference.NumpyObsBody | None = None) -> None:
         self.policy, self.name, self.body = policy, name, body
+        self.ops = _ops(policy)
+        self.uses_torch = self.ops is _TorchOps
 
     def _act(self, obs, privileged):
-        return obs_policy_action(self.policy, self.body, models.scale_obs(models.as_tensor(obs))).numpy(), {}
+        return self.ops.numpy(obs_policy_action(self.policy, self.body, self.ops.scale(obs))), {}
 
 
-def obs_policy_action(policy: models.Policy, body: models.ObsBody | None, x: torch.Tensor) -> torch.Tensor:
+def obs_policy_action(policy: Any, body: Any, x: Any) -> Any:
+    """The policy's action on scaled O_t ``x`` (a tensor for torch modules, an array for numpy copies)."""
     return policy(body(x) if body is not None else x)
 
 
@@ -136,31 +211,40 @@ class TeacherController(Controller):
     name = "armor-teacher"
     needs_privileged = True
 
-    def __init__(self, teacher: models.TeacherVAE, policy: models.Policy) -> None:
+    def __init__(self, teacher: models.TeacherVAE | NumpyTeacherEncoder, policy: models.Policy | NumpyPolicy) -> None:
         self.teacher, self.policy = teacher, policy
+        self.uses_torch = _ops(policy) is _TorchOps
 
     def _act(self, obs, privileged):
         if privileged is None:
             raise ValueError("armor-teacher needs the privileged vector X_t: act(obs, privileged=...)")
-        s = models.scale_state(models.as_tensor(obs), models.as_tensor(privileged))
-        mu, logvar = self.teacher.encode(s)
-        probs = torch.sigmoid(self.teacher.attack(mu))
-        a = self.policy(self.teacher.features(mu, logvar))
-        return a.numpy(), {"mu": mu.numpy(), "sigma": torch.exp(0.5 * logvar).numpy(),
-                           "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.numpy().tolist()))}
+        if self.uses_torch:
+            s = _TorchOps.scale_state(obs, privileged)
+            mu, logvar = self.teacher.encode(s)
+            probs = _TorchOps.sigmoid(self.teacher.attack(mu))
+            a = self.policy(self.teacher.features(mu, logvar))
+            return a.numpy(), {"mu": mu.numpy(), "sigma": _TorchOps.exp(0.5 * logvar).numpy(),
+                               "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.numpy().tolist()))}
+        mu, logvar = self.teacher(*NumpyTeacherEncoder.scale_state(obs, privileged))
+        sigma = np.exp(np.float32(0.5) * logvar)
+        probs = inference.sigmoid(self.teacher.attack(mu))
+        return self.policy(np.concatenate([mu, sigma])), {
+            "mu": mu, "sigma": sigma, "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.tolist()))}
 
 
 class ArmorController(Controller):
     """Deployed ARMOR: the LSTM student's latent (mu, sigma) into the stage I policy.
 
     It steps numpy copies of the networks (:mod:`armor_mav.inference`, several times faster than torch
-    at batch size one); ``student`` and ``policy`` stay available as the torch modules."""
+    at batch size one); ``student`` and ``policy`` stay available as given (torch modules, or the numpy copies
+    when loaded from an .npz file)."""
 
-    def __init__(self, student: models.StudentLSTM | models.TrackingStudent, policy: models.Policy,
-                 name: str = "armor") -> None:
+    def __init__(self, student: models.StudentLSTM | models.TrackingStudent | NumpyStudent,
+                 policy: models.Policy | NumpyPolicy, name: str = "armor") -> None:
         self.name = name
         self.student, self.policy = student, policy
-        self._student, self._policy = NumpyStudent(student), NumpyPolicy(policy)
+        self._student = student if isinstance(student, NumpyStudent) else NumpyStudent(student)
+        self._policy = policy if isinstance(policy, NumpyPolicy) else NumpyPolicy(policy)
         self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
 
     def reset(self) -> None:
@@ -187,10 +271,13 @@ class HrpController(Controller):
 
     name = "hrp"
 
-    def __init__(self, policy: models.Policy, critic: models.SafetyCritic, threshold: float = 0.5,
-                 release: float = 0.25, hold_steps: int = 15, body: models.ObsBody | None = None) -> None:
+    def __init__(self, policy: models.Policy | NumpyPolicy, critic: models.SafetyCritic | inference.NumpySafetyCritic,
+                 threshold: float = 0.5, release: float = 0.25, hold_steps: int = 15,
+                 body: models.ObsBody | inference.NumpyObsBody | None = None) -> None:
         self.policy, self.critic, self.body = policy, critic, body
         self.threshold, self.release, self.hold_steps = threshold, release, hold_steps
+        self.ops = _ops(policy)
+        self.uses_torch = self.ops is _TorchOps
         self.reset()
 
     def reset(self) -> None:
@@ -198,16 +285,17 @@ class HrpController(Controller):
         self.calm = 0
 
     def _act(self, obs, privileged):
-        x = models.scale_obs(models.as_tensor(obs))
+        ops = self.ops
+        x = ops.scale(obs)
         a_task = obs_policy_action(self.policy, self.body, x)
-        risk = float(torch.sigmoid(self.critic(x, a_task.clamp(-1, 1))))
+        risk = float(ops.sigmoid(self.critic(x, ops.clip(a_task))))
         if not self.recovering and risk > self.threshold:
             self.recovering, self.calm = True, 0
         elif self.recovering:
             self.calm = self.calm + 1 if risk < self.release else 0
             if self.calm >= self.hold_steps:
                 self.recovering = False
-        a = np.zeros(oc.ACTION_DIM) if self.recovering else a_task.numpy()
+        a = np.zeros(oc.ACTION_DIM) if self.recovering else ops.numpy(a_task)
         return a, {"risk": risk, "recovering": self.recovering}
 
 
@@ -248,20 +336,35 @@ def self_check(ctrl: Controller, source: str) -> None:
         ctrl.reset()
 
 
-def weight_path(name: str, weights_dir: str | Path | None = None) -> Path:
-    return Path(weights_dir or weight_files.WEIGHTS_DIR) / f"{_WEIGHT_FILE[name]}.pt"
+def weight_path(name: str, weights_dir: str | Path | None = None, fmt: str = "pt") -> Path:
+    """The weight file of learned controller ``name`` (KeyError for pid and pid-ekf); ``fmt`` "pt" or "npz"."""
+    return Path(weights_dir or weight_files.WEIGHTS_DIR) / f"{_WEIGHT_FILE[name]}.{fmt}"
 
 
-def load_controller(name: str, weights_dir: str | Path | None = None) -> Controller:
-    """A fresh controller by registry name (weights from the package unless ``weights_dir`` is given)."""
+def load_controller(name: str, weights_dir: str | Path | None = None, fmt: str | None = None) -> Controller:
+    """A fresh controller by registry name (weights from the package unless ``weights_dir`` is given).
+
+    ``fmt``: "pt" (torch modules, as training and evaluation use), "npz" (numpy copies, no torch), or None:
+    "pt" where torch is installed, else "npz"."""
     if name not in NAMES:
         raise ValueError(f"unknown controller {name!r}; expected one of {', '.join(NAMES)}")
     if name == "pid":
         return PidController()
     if name == "pid-ekf":
         return PidEkfController()
-    path = weight_path(name, weights_dir)
-    ctrl = _from_weights(name, *weight_files.load_weights(path))
+    fmt = fmt or ("pt" if torch_available() else "npz")
+    if fmt not in FORMATS:
+        raise ValueError(f"unknown weight format {fmt!r}; expected one of {', '.join(FORMATS)}")
+    path = weight_path(name, weights_dir, fmt)
+    if fmt == "npz":
+        nets, record = weight_files.load_arrays(path)
+        try:
+            mods = {k: inference.numpy_module(n) for k, n in nets.items()}
+        except ValueError as e:
+            raise ValueError(f"weight file {path.name}: {e}") from None
+        ctrl = _from_weights(name, mods, record)
+    else:
+        ctrl = _from_weights(name, *weight_files.load_weights(path))
     self_check(ctrl, f"weight file {path}")
     return ctrl
 

@@ -8,6 +8,11 @@ per-call overhead dominates the arithmetic; the same maths in float32 numpy take
 that (``benchmarks/tick_latency.py`` prints both). The weights are copied out of the torch modules,
 so training stays in torch; ``tests/test_inference.py`` checks both paths agree to 1e-5.
 
+Every class here builds from a :class:`Net` - one network's state_dict as numpy arrays with the options it was
+built with - taken either from a torch module (:meth:`Net.of`) or from a ``.npz`` weight file
+(:func:`armor_mav.weight_files.load_arrays`), so a companion computer steps the shipped controllers without torch.
+Both give the same float32 arrays, hence the same actions, bit for bit (``tests/test_weights_npz.py``).
+
 The flight path (``ArmorController``) and the replay re-run both use this module, so a replay
 reproduces the logged actions exactly.
 """
@@ -15,22 +20,85 @@ reproduces the logged actions exactly.
 from __future__ import annotations
 
 import math
+import re
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from armor_mav import models
 from armor_mav import observation as oc
 
 F32 = np.float32
 _INV_SCALE = (1.0 / oc.OBS_SCALE).astype(F32)
+_OBS_SCALE = np.asarray(oc.OBS_SCALE, F32)
+_PRIV_SCALE = np.asarray(oc.PRIV_SCALE, F32)
 _TWO_PI = F32(2.0 * math.pi)
 _PI = F32(math.pi)
 
+DT = 1.0 / oc.CONTROL_HZ
+# scaled velocity x dt -> scaled position
+_V_TO_P = float(DT * oc.OBS_SCALE[oc.OBS_VEL.start] / oc.OBS_SCALE[oc.OBS_POS.start])
 
-def _w(linear) -> tuple[np.ndarray, np.ndarray]:
-    """(W^T, b) of a torch Linear as contiguous float32 arrays (so x @ W^T + b)."""
-    return (np.ascontiguousarray(linear.weight.detach().numpy().T.astype(F32)),
-            linear.bias.detach().numpy().astype(F32).copy())
+# The students' per-step input (see armor_mav.models.StudentLSTM.step_input): scaled O_t, delta_gain x the scaled
+# change O_t - O_{t-1} (both in O_t's layout), then, where the student reads it, the previous action a_{t-1}.
+STEP_OBS = slice(0, oc.OBS_DIM)
+STEP_DELTA = slice(oc.OBS_DIM, 2 * oc.OBS_DIM)
+STEP_ACTION = slice(2 * oc.OBS_DIM, 2 * oc.OBS_DIM + oc.ACTION_DIM)
+
+# TrackingStudent's lagged actions: a_{t-1-l}. The true velocity is a near-linear function of the last
+# half second of actions (the autopilot tracks a setpoint offset the action sets): measured on teacher
+# flights, these lags explain nearly all of it, a_{t-1} alone markedly less (training/README.md).
+ACTION_LAGS = (0, 2, 5, 9, 14)
+MAX_LAG = max(ACTION_LAGS)
+
+
+@dataclass(frozen=True)
+class Net:
+    """One network as numpy: its class name, the options that built it (``arch()``) and its state_dict arrays."""
+
+    kind: str
+    options: dict[str, Any]
+    arrays: dict[str, np.ndarray] = field(repr=False)
+
+    @classmethod
+    def of(cls, module: Any) -> Net:
+        """From a torch module (its ``state_dict`` and ``arch()``)."""
+        return cls(type(module).__name__, dict(module.arch()),
+                   {k: v.detach().cpu().numpy() for k, v in module.state_dict().items()})
+
+    def has(self, prefix: str) -> bool:
+        return f"{prefix}.weight" in self.arrays
+
+    def linear(self, prefix: str) -> tuple[np.ndarray, np.ndarray]:
+        """(W^T, b) of Linear ``prefix`` as contiguous float32 arrays (so x @ W^T + b)."""
+        w, b = self.arrays[f"{prefix}.weight"], self.arrays[f"{prefix}.bias"]
+        if w.ndim != 2 or b.shape != (w.shape[0],):
+            raise ValueError(f"{self.kind}: {prefix} has weight {w.shape} and bias {b.shape}")
+        return np.ascontiguousarray(w.T.astype(F32)), b.astype(F32).copy()
+
+    def linears(self, prefix: str) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The Linear layers of Sequential ``prefix``, in order."""
+        pat = re.compile(rf"^{re.escape(prefix)}\.(\d+)\.weight$")
+        idx = sorted(int(m.group(1)) for k in self.arrays if (m := pat.match(k)))
+        return [self.linear(f"{prefix}.{i}") for i in idx]
+
+    def sub(self, prefix: str, kind: str, options: dict[str, Any]) -> Net:
+        """The sub-network whose tensors start with ``prefix.``."""
+        n = len(prefix) + 1
+        return Net(kind, options, {k[n:]: v for k, v in self.arrays.items() if k.startswith(prefix + ".")})
+
+
+def _net(module: Any) -> Net:
+    return module if isinstance(module, Net) else Net.of(module)
+
+
+def scale_obs(obs: np.ndarray) -> np.ndarray:
+    """O_t (raw SI units) -> network units, as :func:`armor_mav.models.scale_obs` (the same float32 division)."""
+    return np.asarray(obs, F32) / _OBS_SCALE
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    return _sigmoid(np.asarray(x, F32))
 
 
 def _elu(x: np.ndarray) -> np.ndarray:
@@ -44,45 +112,49 @@ def _sigmoid(x: np.ndarray) -> np.ndarray:
 class NumpyStudent:
     """The student LSTM stepped one observation at a time; state (h, c) and O_{t-1} kept inside."""
 
-    def __init__(self, student: models.StudentLSTM | models.TrackingStudent) -> None:
-        self.hidden, self.latent = student.hidden, student.latent
-        self.delta_gain = F32(student.delta_gain)
-        self.use_action = student.use_action
-        self.w_in, self.b_in = _w(student.inp[0])
-        lstm = student.lstm
-        self.w_ih = np.ascontiguousarray(lstm.weight_ih_l0.detach().numpy().T.astype(F32))
-        self.w_hh = np.ascontiguousarray(lstm.weight_hh_l0.detach().numpy().T.astype(F32))
-        self.b_gate = (lstm.bias_ih_l0.detach().numpy() + lstm.bias_hh_l0.detach().numpy()).astype(F32)
-        self.tracking = isinstance(student, models.TrackingStudent)
+    def __init__(self, student: Any) -> None:
+        """``student``: a :class:`Net` of a StudentLSTM / TrackingStudent, or the torch module itself."""
+        n = _net(student)
+        if n.kind not in ("StudentLSTM", "TrackingStudent"):
+            raise ValueError(f"NumpyStudent steps a StudentLSTM or TrackingStudent, not {n.kind}")
+        a = n.arrays
+        self.tracking = n.kind == "TrackingStudent"
+        self.hidden = int(a["lstm.weight_hh_l0"].shape[1])
+        self.delta_gain = F32(n.options["delta_gain"])
+        self.w_in, self.b_in = n.linear("inp.0")
+        self.use_action = self.tracking or self.w_in.shape[0] == 2 * oc.OBS_DIM + oc.ACTION_DIM
+        self.w_ih = np.ascontiguousarray(a["lstm.weight_ih_l0"].T.astype(F32))
+        self.w_hh = np.ascontiguousarray(a["lstm.weight_hh_l0"].T.astype(F32))
+        self.b_gate = (a["lstm.bias_ih_l0"] + a["lstm.bias_hh_l0"]).astype(F32)
         # the heads read the same h: one matrix, split afterwards
-        heads = ([student.priv, student.attack] if self.tracking
-                 else [student.mu, student.logvar, student.attack, student.recon])
-        ws, bs = zip(*(_w(h) for h in heads))
+        heads = [n.linear(h) for h in (("priv", "attack") if self.tracking else ("mu", "logvar", "attack", "recon"))]
+        ws, bs = zip(*heads)
         self.w_heads, self.b_heads = np.concatenate(ws, axis=1), np.concatenate(bs)
-        sizes = np.cumsum([h.out_features for h in heads])[:-1]
-        self._split = [int(s) for s in sizes]
+        self._split = [int(s) for s in np.cumsum([len(b) for b in bs])[:-1]]
+        self.latent = len(bs[0]) if not self.tracking else None
         if self.tracking:
-            self.w_gate, self.b_gate_off = _w(student.offset_gate)
-            self.w_rate, self.b_rate = _w(student.offset_rate)
-            self.rate_to_step = (models.DT / oc.OBS_SCALE[oc.OBS_POS]).astype(F32)
-            self.lagged_actions = student.lagged_actions
+            self.w_gate, self.b_gate_off = n.linear("offset_gate")
+            self.w_rate, self.b_rate = n.linear("offset_rate")
+            self.rate_to_step = (DT / oc.OBS_SCALE[oc.OBS_POS]).astype(F32)
+            self.lagged_actions = n.has("priv_skip")  # the optional layers exist exactly when their option is on
             if self.lagged_actions:
-                self.w_skip, self.b_skip = _w(student.priv_skip)
-            self.gps_velocity = student.gps_velocity
-            self.attack_gate = student.attack_gate
+                self.w_skip, self.b_skip = n.linear("priv_skip")
+            self.gps_velocity = n.has("gps_vel")
+            self.attack_gate = n.has("x_gate")
             if self.attack_gate:
-                self.w_xg, self.b_xg = _w(student.x_gate)
+                self.w_xg, self.b_xg = n.linear("x_gate")
             if self.gps_velocity:
-                w, self.b_gv = _w(student.gps_vel)
+                w, self.b_gv = n.linear("gps_vel")
                 self.w_gv_h, self.w_gv_x = w[:self.hidden], w[self.hidden:]
-            self.teacher = NumpyTeacherEncoder(student.teacher)
+            self.teacher = NumpyTeacherEncoder(n.sub("teacher", "TeacherVAE", {"corrected": True}))
+            self.latent = self.teacher.latent
         self.reset()
 
     def reset(self) -> None:
         self.h = np.zeros(self.hidden, F32)
         self.c = np.zeros(self.hidden, F32)
         self.offset = np.zeros(3, F32)  # TrackingStudent's running GPS-offset estimate B_t
-        self.past_actions = np.zeros((models.MAX_LAG, oc.ACTION_DIM), F32)  # and its last actions, oldest first
+        self.past_actions = np.zeros((MAX_LAG, oc.ACTION_DIM), F32)  # and its last actions, oldest first
         self.prev: np.ndarray | None = None
 
     def step(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -116,16 +188,16 @@ class NumpyStudent:
         """TrackingStudent: X_hat from h with the running offset in place, then the teacher's encoder."""
         gate = _sigmoid(self.h @ self.w_gate + self.b_gate_off)
         rate = self.h @ self.w_rate + self.b_rate
-        step = gate * models.unexplained_motion(x_in, self.delta_gain) + rate * self.rate_to_step
+        step = gate * unexplained_motion(x_in, self.delta_gain) + rate * self.rate_to_step
         xp, attack = np.split(self.h @ self.w_heads + self.b_heads, self._split)
         if self.lagged_actions:
-            seq = np.concatenate([self.past_actions, x_in[None, models.STEP_ACTION]])
-            lagged = [seq[models.MAX_LAG - lag] for lag in models.ACTION_LAGS]
+            seq = np.concatenate([self.past_actions, x_in[None, STEP_ACTION]])
+            lagged = [seq[MAX_LAG - lag] for lag in ACTION_LAGS]
             skip_in = np.concatenate([x_in, *lagged])
             xp = xp + skip_in @ self.w_skip + self.b_skip
             self.past_actions = seq[1:]
             if self.gps_velocity:
-                step = step + (self.h @ self.w_gv_h + skip_in @ self.w_gv_x + self.b_gv) * F32(models._V_TO_P)
+                step = step + (self.h @ self.w_gv_h + skip_in @ self.w_gv_x + self.b_gv) * F32(_V_TO_P)
         self.offset = self.offset + step
         xp[oc.BIAS_POS_SLICE] = self.offset
         if self.attack_gate:
@@ -137,32 +209,91 @@ class NumpyStudent:
 
 
 class NumpyTeacherEncoder:
-    """The (corrected) teacher's encoder s_t -> (mu, logvar) in numpy, for :class:`models.TrackingStudent`."""
+    """The teacher's encoder s_t -> (mu, logvar) and its attack head in numpy (corrected or plain teacher)."""
 
-    def __init__(self, teacher: models.TeacherVAE) -> None:
-        if not teacher.corrected:
-            raise ValueError("the numpy teacher encoder supports corrected teachers only")
-        lin = [m for m in teacher.body if hasattr(m, "weight")]
-        (self.w1, self.b1), (self.w2, self.b2) = (_w(m) for m in lin)
-        ws, bs = zip(_w(teacher.mu), _w(teacher.logvar))
+    def __init__(self, teacher: Any) -> None:
+        n = _net(teacher)
+        self.corrected = bool(n.options.get("corrected", False))
+        (self.w1, self.b1), (self.w2, self.b2) = n.linears("body")
+        ws, bs = zip(n.linear("mu"), n.linear("logvar"))
         self.w_out, self.b_out = np.concatenate(ws, axis=1), np.concatenate(bs)
-        self.latent = teacher.latent
+        self.w_att, self.b_att = n.linear("attack")
+        self.latent = len(bs[0])
 
     def __call__(self, obs_s: np.ndarray, priv_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        s = np.concatenate([obs_s - priv_s[oc.BIAS_SLICE], priv_s])
+        """Scaled O_t and X_t -> (mu, logvar); a corrected teacher reads O_t minus the bias block of X_t."""
+        s = np.concatenate([obs_s - priv_s[oc.BIAS_SLICE] if self.corrected else obs_s, priv_s])
         h = _elu(_elu(s @ self.w1 + self.b1) @ self.w2 + self.b2)
         mu, logvar = np.split(h @ self.w_out + self.b_out, [self.latent])
         return mu, np.clip(logvar, F32(-8.0), F32(4.0))
+
+    def attack(self, mu: np.ndarray) -> np.ndarray:
+        return mu @ self.w_att + self.b_att
+
+    @staticmethod
+    def scale_state(obs: np.ndarray, priv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Raw O_t, X_t -> their network units (as :func:`armor_mav.models.scale_state`)."""
+        return scale_obs(obs), np.asarray(priv, F32) / _PRIV_SCALE
 
 
 class NumpyPolicy:
     """The policy MLP (Linear-tanh-Linear-tanh-Linear) in numpy."""
 
-    def __init__(self, policy: models.Policy) -> None:
-        lin = [m for m in policy.net if hasattr(m, "weight")]
-        (self.w1, self.b1), (self.w2, self.b2), (self.w3, self.b3) = (_w(m) for m in lin)
+    def __init__(self, policy: Any) -> None:
+        (self.w1, self.b1), (self.w2, self.b2), (self.w3, self.b3) = _net(policy).linears("net")
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         h = np.tanh(np.asarray(x, F32) @ self.w1 + self.b1)
         h = np.tanh(h @ self.w2 + self.b2)
         return h @ self.w3 + self.b3
+
+
+class NumpyObsBody:
+    """baseline-RL's feature MLP on scaled O_t (Linear-ELU x 3) in numpy."""
+
+    def __init__(self, body: Any) -> None:
+        self.layers = _net(body).linears("net")
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        h = np.asarray(x, F32)
+        for w, b in self.layers:
+            h = _elu(h @ w + b)
+        return h
+
+
+class NumpySafetyCritic:
+    """HRP's safety critic in numpy: the unsafe-event logit from scaled O_t and the proposed action."""
+
+    def __init__(self, critic: Any) -> None:
+        self.layers = _net(critic).linears("net")
+
+    def __call__(self, obs_scaled: np.ndarray, action: np.ndarray) -> F32:
+        h = np.concatenate([np.asarray(obs_scaled, F32), np.asarray(action, F32)])
+        for k, (w, b) in enumerate(self.layers):
+            h = h @ w + b
+            if k < len(self.layers) - 1:
+                h = _elu(h)
+        return h[0]
+
+
+_BY_KIND = {"StudentLSTM": NumpyStudent, "TrackingStudent": NumpyStudent, "TeacherVAE": NumpyTeacherEncoder,
+            "Policy": NumpyPolicy, "ObsBody": NumpyObsBody, "SafetyCritic": NumpySafetyCritic}
+
+
+def numpy_module(net: Net) -> Any:
+    """The numpy counterpart of a network; ValueError if it has none or its arrays do not fit."""
+    cls = _BY_KIND.get(net.kind)
+    if cls is None:
+        raise ValueError(f"no numpy implementation of module class {net.kind!r}")
+    try:
+        return cls(net)
+    except (KeyError, ValueError) as e:
+        raise ValueError(f"{net.kind} cannot be built from its arrays ({type(e).__name__}: {e})") from None
+
+
+def unexplained_motion(x, delta_gain: float):
+    """See :meth:`armor_mav.models.TrackingStudent.unexplained`; works on torch tensors and numpy arrays alike."""
+    pos_change, vel_change = oc.sub_slice(STEP_DELTA, oc.OBS_POS), oc.sub_slice(STEP_DELTA, oc.OBS_VEL)
+    dp = x[..., pos_change] / delta_gain
+    v_mean = x[..., oc.sub_slice(STEP_OBS, oc.OBS_VEL)] - 0.5 * x[..., vel_change] / delta_gain
+    return dp - _V_TO_P * v_mean

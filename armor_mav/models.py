@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from armor_mav import inference
 from armor_mav import observation as oc
 from armor_mav.weight_files import (  # noqa: F401  (re-exported: the weight-file names stay importable from here)
     FORMAT,
@@ -152,29 +153,12 @@ class StudentLSTM(nn.Module):
                 "use_action": self.use_action}
 
 
-DT = 1.0 / oc.CONTROL_HZ
-# scaled velocity x dt -> scaled position
-_V_TO_P = float(DT * oc.OBS_SCALE[oc.OBS_VEL.start] / oc.OBS_SCALE[oc.OBS_POS.start])
-
-# The students' per-step input (see StudentLSTM.step_input): scaled O_t, delta_gain x the scaled change
-# O_t - O_{t-1} (both in O_t's layout), then, where the student reads it, the previous action a_{t-1}.
-STEP_OBS = slice(0, oc.OBS_DIM)
-STEP_DELTA = slice(oc.OBS_DIM, 2 * oc.OBS_DIM)
-STEP_ACTION = slice(2 * oc.OBS_DIM, 2 * oc.OBS_DIM + oc.ACTION_DIM)
-
-# TrackingStudent's lagged actions: a_{t-1-l}. The true velocity is a near-linear function of the last
-# half second of actions (the autopilot tracks a setpoint offset the action sets): measured on teacher
-# flights, these lags explain nearly all of it, a_{t-1} alone markedly less (training/README.md).
-ACTION_LAGS = (0, 2, 5, 9, 14)
-MAX_LAG = max(ACTION_LAGS)
-
-
-def unexplained_motion(x, delta_gain: float):
-    """See :meth:`TrackingStudent.unexplained`; works on torch tensors and numpy arrays alike."""
-    pos_change, vel_change = oc.sub_slice(STEP_DELTA, oc.OBS_POS), oc.sub_slice(STEP_DELTA, oc.OBS_VEL)
-    dp = x[..., pos_change] / delta_gain
-    v_mean = x[..., oc.sub_slice(STEP_OBS, oc.OBS_VEL)] - 0.5 * x[..., vel_change] / delta_gain
-    return dp - _V_TO_P * v_mean
+# The step-input layout, TrackingStudent's action lags and the unexplained-motion formula live in the torch-free
+# armor_mav.inference (the numpy controllers need them without torch); re-exported here for the torch side.
+DT, _V_TO_P = inference.DT, inference._V_TO_P
+STEP_OBS, STEP_DELTA, STEP_ACTION = inference.STEP_OBS, inference.STEP_DELTA, inference.STEP_ACTION
+ACTION_LAGS, MAX_LAG = inference.ACTION_LAGS, inference.MAX_LAG
+unexplained_motion = inference.unexplained_motion
 
 
 class TrackingStudent(nn.Module):

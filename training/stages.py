@@ -47,7 +47,7 @@ def _save(out: Path, name: str, modules: dict, record: dict) -> Path:
 
 
 def ship(run_model: Path, ship_name: str, weights_dir: Path | None = None) -> Path:
-    """Copy a run's model.pt (+ JSON record, renamed) into the package's weights folder."""
+    """Copy a run's model.pt (+ JSON record, renamed) into the package's weights folder, with its numpy copy."""
     wd = Path(weights_dir or weight_files.WEIGHTS_DIR)
     wd.mkdir(parents=True, exist_ok=True)
     dst = wd / f"{ship_name}.pt"
@@ -57,6 +57,7 @@ def ship(run_model: Path, ship_name: str, weights_dir: Path | None = None) -> Pa
     rec["name"] = ship_name
     dst.with_suffix(".json").write_text(json.dumps(rec, indent=2, sort_keys=True) + "\n")
     weight_files.load_weights(dst)  # refuse to ship something that does not load
+    weight_files.export_npz(dst)  # and its numpy copy, for installs without torch (the record gets its sha256)
     return dst
 
 
