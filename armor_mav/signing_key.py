@@ -1,6 +1,6 @@
 """MAVLink 2 signing key files: make one, read one.
 
-The format (the SITL's ``simulator.sitl.signing`` parses it the same way; a test pins the two):
+The format (``armor-mav sitl`` and ``armor-mav connect`` both read keys here):
 one line of 64 hexadecimal characters, the 32-byte secret; blank lines and lines starting with ``#``
 are ignored; anything else is refused with a one-line error, and so is a file that its group or
 others may read or write, and the all-zero key (SETUP_SIGNING's "off").

@@ -35,16 +35,13 @@ def _client(key: bytes | None, sysid: int = 66, link_id: int = 3) -> M.MAVLink:
     (KEY.hex()[:-1] + "g", False), (KEY.hex() + "\n" + KEY.hex(), False), ("00" * 32, False),
     ("0x" + KEY.hex()[2:], False),
 ])
-def test_both_key_parsers_agree(text, ok):
-    """The SITL (which may not import armor_mav) and the daemon read a key file the same way."""
-    results = []
-    for parse in (signing.parse_key, signing_key.parse_key):
-        try:
-            results.append(("ok", parse(text, "k")))
-        except ValueError as e:
-            results.append(("error", str(e)))
-    assert results[0] == results[1]
-    assert results[0] == ("ok", KEY) if ok else results[0][0] == "error"
+def test_key_parser_takes_exactly_one_private_hex_key(text, ok):
+    """The one key-file reader (``armor-mav sitl`` and ``connect`` both use it)."""
+    if ok:
+        assert signing_key.parse_key(text, "k") == KEY
+    else:
+        with pytest.raises(ValueError, match="^k: "):
+            signing_key.parse_key(text, "k")
 
 
 def test_key_new_writes_a_private_file_and_both_sides_read_it(tmp_path, capsys):
@@ -52,14 +49,13 @@ def test_key_new_writes_a_private_file_and_both_sides_read_it(tmp_path, capsys):
     assert main(["key", "new", str(path)]) == 0
     assert os.stat(path).st_mode & 0o777 == 0o600
     key = signing_key.read_key_file(path)
-    assert len(key) == 32 and any(key) and signing.read_key_file(path) == key
+    assert len(key) == 32 and any(key)
     assert main(["key", "new", str(path)]) == 2  # never overwrites
     assert "exists" in capsys.readouterr().err
     assert signing_key.read_key_file(path) == key
     os.chmod(path, 0o644)
-    for read in (signing.read_key_file, signing_key.read_key_file):
-        with pytest.raises(ValueError, match="chmod 600"):
-            read(path)
+    with pytest.raises(ValueError, match="chmod 600"):
+        signing_key.read_key_file(path)
     with pytest.raises(ValueError, match="cannot read"):
         signing_key.read_key_file(tmp_path / "missing.key")
 

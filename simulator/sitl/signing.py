@@ -1,9 +1,8 @@
-"""MAVLink 2 signing for the SITL: the key file, pymavlink's signing state on each link, refusals.
+"""MAVLink 2 signing for the SITL: pymavlink's signing state on each link, and refusals.
 
-Key file (the format ``armor-mav key new`` writes; ``armor_mav.signing_key`` parses it the same way):
-one line of 64 hexadecimal characters, the 32-byte secret; blank lines and lines starting with ``#``
-are ignored; anything else is refused with a one-line error, and so is a file that its group or
-others may read or write (make it ``chmod 600``), and the all-zero key (SETUP_SIGNING's "off").
+The SITL gets the 32-byte key itself (``SitlConfig.signing_key``); the key file is the CLI's business
+(``armor-mav sitl --signing-key FILE`` reads it with ``armor_mav.signing_key``, the same reader the
+daemon uses).
 
 Signing itself is pymavlink's: each link's parser is a :class:`SigningParser` whose ``signing``
 (``MAVLinkSigning``) holds the key, the link id and timestamp of what this link sends, and the last
@@ -15,10 +14,7 @@ frame reaches the handlers as a :class:`SigningRefusal`, never as its message.
 
 from __future__ import annotations
 
-import os
-import stat
 import time
-from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -28,34 +24,6 @@ SIGNING_EPOCH = 1420070400  # 2015-01-01 00:00 UTC in Unix seconds: MAVLink sign
 TICKS_PER_S = 100_000  # signing timestamps count 10 microsecond ticks
 REFUSED = "SIGNING_REFUSED"  # get_type() of a SigningRefusal
 _SIGNATURE_ERROR = "Invalid signature"  # pymavlink's reason on the BAD_DATA of a refused frame
-
-
-def parse_key(text: str, source: str = "key file") -> bytes:
-    """The 32-byte secret in a key file's text; ValueError (one line, naming ``source``) otherwise."""
-    lines = [ln.strip() for ln in text.splitlines()]
-    lines = [ln for ln in lines if ln and not ln.startswith("#")]
-    if len(lines) != 1:
-        raise ValueError(f"{source}: expected one line of {2 * KEY_BYTES} hex characters, found {len(lines)} lines")
-    line = lines[0]
-    if len(line) != 2 * KEY_BYTES or any(c not in "0123456789abcdefABCDEF" for c in line):
-        raise ValueError(f"{source}: the key must be {2 * KEY_BYTES} hex characters ({KEY_BYTES} bytes)")
-    key = bytes.fromhex(line)
-    if not any(key):
-        raise ValueError(f"{source}: the all-zero key means 'signing off' in MAVLink and cannot be used")
-    return key
-
-
-def read_key_file(path: str | os.PathLike) -> bytes:
-    """The secret in the key file at ``path``; ValueError if it is missing, malformed or not private."""
-    p = Path(path)
-    try:
-        mode = p.stat().st_mode
-        text = p.read_text(encoding="ascii", errors="replace")
-    except OSError as e:
-        raise ValueError(f"cannot read signing key {p}: {e.strerror or e}") from None
-    if mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise ValueError(f"signing key {p} is accessible by others (mode {stat.S_IMODE(mode):o}): chmod 600 {p}")
-    return parse_key(text, f"signing key {p}")
 
 
 def wall_timestamp(now: float | None = None) -> int:
