@@ -99,6 +99,8 @@ class _SigningParser(apm.MAVLink):
     (pymavlink records it before checking, so one forged far-future frame would make every genuine
     frame of that stream look like a replay)."""
 
+    # The same fix stands in simulator/sitl/signing.py:
+    # the import rule keeps the SITL and the daemon apart, and both need this pymavlink repair.
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803
         stream = (msgbuf[-13], srcSystem, srcComponent)
         before = self.signing.stream_timestamps.get(stream)

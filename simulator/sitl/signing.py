@@ -44,6 +44,8 @@ class SigningParser(mavlink.MAVLink):
     far-future timestamp would make every later genuine frame of that stream look like a replay.)
     """
 
+    # The same fix stands in armor_mav/daemon/connection.py:
+    # the import rule keeps the SITL and the daemon apart, and both need this pymavlink repair.
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803
         stream = (msgbuf[-13], srcSystem, srcComponent)
         before = self.signing.stream_timestamps.get(stream)
