@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -71,3 +72,37 @@ def wait_for(c, type_, predicate=lambda m: True, timeout: float = 10.0):
         if m is not None and predicate(m):
             return m
     return None
+
+
+class Intruder:
+    """Another process on the link, as a thread with its own UDP socket: sends ``frames()`` to ``port``
+    every ``period`` s while the ``with`` block runs, and counts what it sent in ``sent``."""
+
+    def __init__(self, port: int, frames, period: float) -> None:
+        self.port, self.frames, self.period, self.sent = port, frames, period, 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        while not self._stop.is_set():
+            for f in self.frames():
+                s.sendto(f, ("127.0.0.1", self.port))
+                self.sent += 1
+            time.sleep(self.period)
+        s.close()
+
+    def __enter__(self) -> Intruder:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+
+def wait_until_found(daemon, timeout: float = 20.0) -> None:
+    """Until a ``connect`` subprocess (anything with ``text()``) says it found the autopilot."""
+    deadline = time.monotonic() + timeout
+    while "autopilot found" not in daemon.text() and time.monotonic() < deadline:
+        time.sleep(0.05)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import REPO, Sitl, command, wait_for
+from sitl_support import REPO, Intruder, Sitl, command, wait_for, wait_until_found
 
 from armor_mav import replay
 from armor_mav.flightlog import read_flight
@@ -64,52 +64,39 @@ def _wait_mode(gcs, custom_mode: int, timeout: float) -> bool:
                     timeout) is not None
 
 
-def _garbage(port: int, stop: threading.Event, sent: list[int]) -> None:
+def _garbage_frames(rng: random.Random, mav, stranger) -> list[bytes]:
     """Random bytes, truncated and corrupted MAVLink frames, and valid frames from a stranger."""
-    rng = random.Random(5)
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    stranger = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    while not stop.is_set():
-        hb = mav.heartbeat_encode(QUAD, PX4_AP, 0, HOLD, STATE_ACTIVE).pack(mav)
-        lp = mav.local_position_ned_encode(1, 1e30, float("nan"), -5, 0, 0, 0).pack(mav)
-        frames = [bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))),
-                  rng.randbytes(20000),  # oversized
-                  hb[: rng.randint(1, len(hb) - 1)],  # truncated
-                  bytes([mavlink.PROTOCOL_MARKER_V2, 255, 0, 0, 0, 1, 1, mavlink.MAVLINK_MSG_ID_ATTITUDE, 0, 0])
-                  + bytes(255),  # bad length / crc
-                  bytes(b ^ 0x5A if i > 9 else b for i, b in enumerate(lp)),  # corrupted payload
-                  stranger.heartbeat_encode(QUAD, PX4_AP, 0, POSCTL, STATE_ACTIVE).pack(stranger),  # another system
-                  ]
-        for f in frames:
-            s.sendto(f, ("127.0.0.1", port))
-            sent[0] += 1
-        time.sleep(0.005)
-    s.close()
+    hb = mav.heartbeat_encode(QUAD, PX4_AP, 0, HOLD, STATE_ACTIVE).pack(mav)
+    lp = mav.local_position_ned_encode(1, 1e30, float("nan"), -5, 0, 0, 0).pack(mav)
+    return [bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 300))),
+            rng.randbytes(20000),  # oversized
+            hb[: rng.randint(1, len(hb) - 1)],  # truncated
+            bytes([mavlink.PROTOCOL_MARKER_V2, 255, 0, 0, 0, 1, 1, mavlink.MAVLINK_MSG_ID_ATTITUDE, 0, 0])
+            + bytes(255),  # bad length / crc
+            bytes(b ^ 0x5A if i > 9 else b for i, b in enumerate(lp)),  # corrupted payload
+            stranger.heartbeat_encode(QUAD, PX4_AP, 0, POSCTL, STATE_ACTIVE).pack(stranger),  # another system
+            ]
 
 
 def test_pid_flies_to_goal_through_garbage_and_logs(tmp_path):
     """Lockstep SITL + pid: arrives at the goal while fed garbage; the MCAP reads back and replays."""
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "2")
-    stop, sent = threading.Event(), [0]
     mission = tmp_path / "mission.toml"
     mission.write_text("acceptance_radius = 0.8\nwaypoints = [[4.0, 0.0, -4.0], [8.0, 4.0, -4.0]]\n")
+    rng, mav = random.Random(5), mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    stranger = mavlink.MAVLink(None, srcSystem=77, srcComponent=1)
     try:
         d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--mission", str(mission),
                    "--exit-at-goal")
-        junk = threading.Thread(target=_garbage, args=(sitl.api_remote, stop, sent), daemon=True)
-        deadline = time.monotonic() + 20
-        while "autopilot found" not in d.text() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        junk.start()  # from discovery on: a second "autopilot" (system 77) must be ignored
-        rc = d.wait(90)
+        wait_until_found(d)  # from discovery on: a second "autopilot" (system 77) must be ignored
+        with Intruder(sitl.api_remote, lambda: _garbage_frames(rng, mav, stranger), 0.005) as junk:
+            rc = d.wait(90)
     finally:
-        stop.set()
         sitl.stop()
     out = d.text()
     assert rc == 0, out
     assert "goal reached" in out and "OFFBOARD confirmed by heartbeat" in out
-    assert sent[0] > 100
+    assert junk.sent > 100
     assert "ARMOR: released, vehicle in HOLD" in out
 
     fd = read_flight(d.mcap())

@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-import socket
-import threading
-import time
-
 from pymavlink.dialects.v20 import common as mavlink
-from sitl_support import Sitl
+from sitl_support import Intruder, Sitl, wait_until_found
 from test_daemon_sitl import POSCTL, PX4_AP, QUAD, STATE_ACTIVE, Daemon
 
 from armor_mav.daemon.vehicle_state import ClockGate, VehicleState
@@ -74,38 +70,28 @@ def test_forged_time_does_not_reach_the_state():
     assert st.local.time_boot_ms == 1000 and st.clock_refused == 1
 
 
-def _forge(port: int, stop: threading.Event, sent: list[int]) -> None:
-    """From a second socket, in the autopilot's name: a position far away, a jumped clock, POSCTL."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    while not stop.is_set():
-        for m in (mavlink.MAVLink_local_position_ned_message(1_000_000, -80.0, 0.0, -5.0, 0.0, 0.0, 0.0),
-                  mavlink.MAVLink_attitude_message(1_000_000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
-                  mavlink.MAVLink_heartbeat_message(QUAD, PX4_AP, 0, POSCTL, STATE_ACTIVE, 3)):
-            s.sendto(m.pack(AP), ("127.0.0.1", port))
-            sent[0] += 1
-        time.sleep(0.01)
-    s.close()
+def _forged_frames() -> list[bytes]:
+    """In the autopilot's name: a position far away, a jumped clock, POSCTL."""
+    return [m.pack(AP) for m in (
+        mavlink.MAVLink_local_position_ned_message(1_000_000, -80.0, 0.0, -5.0, 0.0, 0.0, 0.0),
+        mavlink.MAVLink_attitude_message(1_000_000, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        mavlink.MAVLink_heartbeat_message(QUAD, PX4_AP, 0, POSCTL, STATE_ACTIVE, 3))]
 
 
 def test_forged_stream_neither_steers_nor_ends_nor_takes_over_the_flight(tmp_path):
     """The measured attack: forged LOCAL_POSITION_NED/ATTITUDE/HEARTBEAT as system 1 from another process."""
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3")
-    stop, sent = threading.Event(), [0]
     try:
         d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "4", "--goal=6,0,-4", "--fly-for", "12")
-        deadline = time.monotonic() + 20
-        while "autopilot found" not in d.text() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        forger = threading.Thread(target=_forge, args=(sitl.api_remote, stop, sent), daemon=True)
-        forger.start()
-        rc = d.wait(90)
+        wait_until_found(d)
+        with Intruder(sitl.api_remote, _forged_frames, 0.01) as forger:  # from a second socket
+            rc = d.wait(90)
     finally:
-        stop.set()
         sitl.stop()
     out = d.text()
     assert rc == 0, out
     assert "flew for 12 s" in out and "yield" not in out
-    assert sent[0] > 100
+    assert forger.sent > 100
     fd = read_flight(d.mcap())
     assert fd.metadata["result"]["wrong_sender"] > 100  # every forged frame refused, and counted
     ticks = fd.on("/armor/tick")
