@@ -32,6 +32,9 @@ PATTERNS: dict[str, tuple[str, ...]] = {
 # The paper's ranges (Table attack-params) and bounds on the shape parameters.
 MAGNITUDE_RANGE = {"gps": (1.0, 20.0), "gyro": (1.0, 90.0), "accel": (0.5, 1.0),
                    "mag": (10.0, 90.0), "flow": (0.1, 0.5)}
+# An opt-in research range (``ranges = "extended"`` in a scenario or campaign file): GPS offsets to 100 m.
+EXTENDED_MAGNITUDE_RANGE = {**MAGNITUDE_RANGE, "gps": (1.0, 100.0)}
+RANGES = {"paper": MAGNITUDE_RANGE, "extended": EXTENDED_MAGNITUDE_RANGE}
 MAGNITUDE_UNIT = {"gps": "m", "gyro": "deg", "accel": "m/s^2", "mag": "deg", "flow": "m/s"}
 MAX_DURATION = {"gps": 60.0, "gyro": 60.0, "accel": 30.0, "mag": 60.0, "flow": 30.0}
 RATE_RANGE = {"drift": (0.2, 5.0), "ramp": (0.01, 1.0)}  # m/s of GPS offset growth
@@ -73,6 +76,7 @@ class AttackSpec:
     period: float = 5.0  # s (stair)
     hold: float = 1.0  # s (random)
     seed: int = 0  # random patterns draw from this
+    ranges: str = "paper"  # which magnitude table validates it (``RANGES``): the paper's, or "extended"
 
     def __post_init__(self) -> None:
         validate(self)
@@ -94,6 +98,8 @@ class AttackSpec:
         for k in PATTERN_PARAMS[self.pattern]:
             v = getattr(self, k)
             d[k] = list(v) if isinstance(v, tuple) else v
+        if self.ranges != "paper":
+            d["ranges"] = self.ranges
         return d
 
 
@@ -105,7 +111,8 @@ def _check_range(name: str, value: float, lo: float, hi: float, unit: str = "") 
 
 
 def validate(spec: AttackSpec) -> None:
-    """Raise :class:`ScenarioError` unless every parameter lies in the paper's ranges."""
+    """Raise :class:`ScenarioError` unless every parameter lies in the paper's ranges (or the spec's
+    declared ``ranges`` table)."""
     if spec.sensor not in SENSORS:
         raise ScenarioError(f"unknown sensor {spec.sensor!r}; expected one of {', '.join(SENSORS)}")
     if spec.pattern not in PATTERNS[spec.sensor]:
@@ -113,8 +120,14 @@ def validate(spec: AttackSpec) -> None:
             f"pattern {spec.pattern!r} is not defined for {spec.sensor}; "
             f"expected {', '.join(PATTERNS[spec.sensor])}"
         )
+    if spec.ranges not in RANGES:
+        raise ScenarioError(f"ranges must be one of {', '.join(RANGES)}, got {spec.ranges!r}")
     unit = " " + MAGNITUDE_UNIT[spec.sensor]
-    _check_range(f"{spec.sensor} magnitude", spec.magnitude, *MAGNITUDE_RANGE[spec.sensor], unit)
+    hint = "" if spec.ranges == "extended" or spec.sensor != "gps" else ' (declare ranges = "extended" to go further)'
+    try:
+        _check_range(f"{spec.sensor} magnitude", spec.magnitude, *RANGES[spec.ranges][spec.sensor], unit)
+    except ScenarioError as e:
+        raise ScenarioError(f"{e}{hint}") from None
     _check_range("start", spec.start, 0.0, 1e6, " s")
     _check_range(f"{spec.sensor} duration", spec.duration, 0.0, MAX_DURATION[spec.sensor], " s")
     params = PATTERN_PARAMS[spec.pattern]
@@ -149,10 +162,11 @@ def make_attack(family: str, **params) -> AttackSpec:
 
 
 def sample_attack(family: str, rng: np.random.Generator, start_range: tuple[float, float] = (2.0, 10.0),
-                  max_duration: float | None = None) -> AttackSpec:
-    """Draw a random attack of one family with every parameter inside the paper's ranges."""
+                  max_duration: float | None = None, ranges: str = "paper") -> AttackSpec:
+    """Draw a random attack of one family with every parameter inside the paper's ranges (the magnitude
+    inside ``RANGES[ranges]``)."""
     sensor, pattern = FAMILIES[family]
-    lo, hi = MAGNITUDE_RANGE[sensor]
+    lo, hi = RANGES[ranges][sensor]
     dur_hi = MAX_DURATION[sensor] if max_duration is None else min(max_duration, MAX_DURATION[sensor])
     params: dict = {
         "magnitude": float(rng.uniform(lo, hi)),
@@ -177,4 +191,4 @@ def sample_attack(family: str, rng: np.random.Generator, start_range: tuple[floa
         params["frequency"] = float(rng.uniform(0.1, 1.0))
     else:
         params["hold"] = float(rng.uniform(0.5, 2.0))
-    return AttackSpec(sensor=sensor, pattern=pattern, **params)
+    return AttackSpec(sensor=sensor, pattern=pattern, ranges=ranges, **params)

@@ -233,6 +233,9 @@ def load_scenario(path: str | Path) -> AttackSchedule:
         duration = 30.0
         direction = [1.0, 0.0, 0.0]
         rate = 1.0
+
+    A top-level ``ranges = "extended"`` lets every attack use the extended research magnitudes
+    (``simulator.attack_table.RANGES``); without it the paper's table applies.
     """
     path = Path(path)
     if not path.is_file():
@@ -246,7 +249,7 @@ def load_scenario(path: str | Path) -> AttackSchedule:
 
 
 def schedule_from_dict(data: dict, source: str = "scenario") -> AttackSchedule:
-    allowed_top = {"reference", "attack", "name", "description"}
+    allowed_top = {"reference", "attack", "name", "description", "ranges"}
     unknown = set(data) - allowed_top
     if unknown:
         raise ScenarioError(f"{source}: unknown top-level key(s) {', '.join(sorted(unknown))}")
@@ -262,6 +265,8 @@ def schedule_from_dict(data: dict, source: str = "scenario") -> AttackSchedule:
         if bad:
             raise ScenarioError(f"{source}: attack #{i + 1} has unknown key(s) {', '.join(sorted(bad))}")
         a = dict(a)
+        if "ranges" in data:
+            a.setdefault("ranges", data["ranges"])
         try:
             if "family" in a:
                 specs.append(make_attack(a.pop("family"), **a))

@@ -15,6 +15,11 @@ A campaign file (TOML)::
     magnitude = 15.0
     start = 5.0
     duration = 40.0
+    # opt-in (absent: today's behaviour)
+    fly_on = true            # with until_attack_end: judge at attack end, fly on for the after-attack metrics
+    goal_distance = [5, 100] # m, the range goals are drawn from (default the env's 5-20 m)
+    carrot_m = 15.0          # fly behind a lookahead carrot this far ahead (armor_mav.carrot)
+    ranges = "extended"      # attack magnitudes from the extended research table (GPS to 100 m)
 
 Each mission is flown once without attack (the drift reference, and the "none" row) and
 once per attack. In-process mode uses the simulator directly (``training.evaluate.fly``);
@@ -44,11 +49,15 @@ class AttackEntry:
     name: str
     spec: str | None = None  # family, "a+b" or scenario path
     table: dict | None = None  # fixed parameters
+    ranges: str = "paper"  # the campaign's ``ranges``: which magnitude table validates and draws
 
     def schedule(self, seed: int, k: int) -> AttackSchedule:
         if self.table is not None:
-            return schedule_from_dict({"attack": [dict(self.table)]}, source=self.name)
-        return ev.mission_schedule(self.spec, seed, k)
+            data = {"attack": [dict(self.table)]}
+            if self.ranges != "paper":
+                data["ranges"] = self.ranges
+            return schedule_from_dict(data, source=self.name)
+        return ev.mission_schedule(self.spec, seed, k, ranges=self.ranges)
 
     def sensor(self) -> str | None:
         specs = self.schedule(0, 0).specs
@@ -68,6 +77,11 @@ class Campaign:
     episode_s: float = 80.0  # mission length (s)
     setpoint_base: str = "control"  # as training.evaluate: offsets from the estimate the autopilot flies on
     until_attack_end: bool = False  # end each attacked mission when its attack stops: success judged under attack
+    fly_on: bool = False  # attacked missions fly to the episode's end after the attack (after-attack metrics)
+    goal_distance: tuple[float, float] | None = None  # m, the goals' range (None: the env's default)
+    carrot_m: float | None = None  # fly behind a lookahead carrot this far ahead (None: straight at the goal)
+    carrot_step_m: float = 5.0  # the carrot moves on once the vehicle is this much closer than carrot_m
+    ranges: str = "paper"  # "extended": attack magnitudes from the extended research table
     plots: list[str] = field(default_factory=list)  # "trajectories", "errors"
     plot_missions: int = 3  # missions whose traces the plots draw
     source: str = ""  # the file read
@@ -101,10 +115,14 @@ def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
         if a.endswith(".toml") and not Path(a).is_absolute():
             spec = str((path.parent / a).resolve())
         entries.append(AttackEntry(name=a, spec=spec))
+    ranges = data.get("ranges", "paper")
+    if ranges not in ("paper", "extended"):
+        raise ScenarioError(f"{path.name}: ranges must be 'paper' or 'extended', got {ranges!r}")
+    entries = [AttackEntry(name=e.name, spec=e.spec, ranges=ranges) for e in entries]
     for i, t in enumerate(data.get("attack", [])):
         t = dict(t)
         name = t.pop("name", f"attack{i + 1}")
-        entries.append(AttackEntry(name=name, table=t))
+        entries.append(AttackEntry(name=name, table=t, ranges=ranges))
     if not entries:
         raise ScenarioError(f"{path.name}: no attacks (use attacks = [...] or [[attack]] tables; 'none' is allowed)")
     names = [e.name for e in entries]
@@ -114,13 +132,19 @@ def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
                  missions=int(missions or data.get("missions", 20)), seed=int(data.get("seed", 1000)),
                  injection=data.get("injection", "observation"), episode_s=float(data.get("episode_s", 80.0)),
                  setpoint_base=data.get("setpoint_base", "control"),
-                 until_attack_end=bool(data.get("until_attack_end", False)), plots=list(data.get("plots", [])),
+                 until_attack_end=bool(data.get("until_attack_end", False)),
+                 fly_on=bool(data.get("fly_on", False)), goal_distance=_goal_distance(path, data),
+                 carrot_m=float(data["carrot_m"]) if "carrot_m" in data else None,
+                 carrot_step_m=float(data.get("carrot_step_m", 5.0)), ranges=ranges,
+                 plots=list(data.get("plots", [])),
                  plot_missions=int(data.get("plot_missions", 3)),
                  source=str(path))
     if c.injection not in ("estimator", "observation"):
         raise ScenarioError(f"{path.name}: injection must be 'estimator' or 'observation'")
     if c.missions < 1:
         raise ScenarioError(f"{path.name}: missions must be at least 1")
+    if c.carrot_m is not None and not 0.0 <= c.carrot_step_m < c.carrot_m:
+        raise ScenarioError(f"{path.name}: carrot_m must be positive and carrot_step_m in [0, carrot_m)")
     for p in c.plots:
         if p not in ("trajectories", "errors"):
             raise ScenarioError(f"{path.name}: unknown plot {p!r} (trajectories, errors)")
@@ -132,6 +156,16 @@ def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
     return c
 
 
+def _goal_distance(path: Path, data: dict) -> tuple[float, float] | None:
+    g = data.get("goal_distance")
+    if g is None:
+        return None
+    if not (isinstance(g, list) and len(g) == 2 and all(isinstance(x, (int, float)) for x in g)
+            and 0.0 < g[0] <= g[1]):
+        raise ScenarioError(f"{path.name}: goal_distance must be [min, max] metres with 0 < min <= max")
+    return (float(g[0]), float(g[1]))
+
+
 # ---------------------------------------------------------------- in-process worker
 _cache: dict = {}
 
@@ -140,15 +174,14 @@ def _env_and_controller(c: Campaign, controller: str):
     from armor_mav.controllers import load_controller
     from training.common import make_env
 
-    key = (c.injection, c.episode_s, c.setpoint_base)
+    key = (c.injection, c.episode_s, c.setpoint_base, c.goal_distance)
     if key not in _cache:
-        env = make_env({"attack": "none", "injection": c.injection, "episode_s": c.episode_s,
-                        "setpoint_base": c.setpoint_base})
+        env = make_env(ev.env_settings(c.injection, c.setpoint_base, c.episode_s, c.goal_distance))
         env.reset(seed=c.seed)  # as evaluate does: the first reset seeds the simulator
         _cache[key] = env
-    ck = ("ctl", controller)
+    ck = ("ctl", controller, c.carrot_m, c.carrot_step_m)
     if ck not in _cache:
-        _cache[ck] = load_controller(controller)
+        _cache[ck] = ev.with_carrot(load_controller(controller), c.carrot_m, c.carrot_step_m)
     return _cache[key], _cache[ck]
 
 
@@ -164,7 +197,8 @@ def fly_campaign_mission_in_process(c: Campaign, controller: str, k: int, keep_t
             f = ref
         else:
             sched = e.schedule(c.seed, k)
-            f = ev.fly_env_mission(ctl, env, c.seed + k, sched, until_attack_end=c.until_attack_end)
+            f = ev.fly_env_mission(ctl, env, c.seed + k, sched, until_attack_end=c.until_attack_end,
+                                   fly_on=c.fly_on)
             mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
             out["rows"][e.name] = ev._row(f, ref, sensor, mag)
         out["rows"][e.name]["final_pos"] = f.trace[-1, ev.TRACE_POS].tolist()
@@ -194,6 +228,8 @@ def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bo
                  progress: bool = True) -> dict:
     from tqdm import tqdm
 
+    if mavlink and (c.fly_on or c.goal_distance or c.carrot_m):
+        raise ScenarioError(f"{c.name}: fly_on, goal_distance and carrot_m are in-process only (not --mavlink)")
     out.mkdir(parents=True, exist_ok=True)
     workers = workers or os.cpu_count() or 1
     if mavlink:
@@ -225,6 +261,7 @@ def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bo
             summaries.append(s)
     meta = {"campaign": c.name, "source": c.source, "missions": c.missions, "seed": c.seed,
             "injection": c.injection, "episode_s": c.episode_s, "until_attack_end": c.until_attack_end,
+            **_distance_meta(c),
             "mode": "mavlink" if mavlink else "in-process",
             "workers": workers, "wall_s": round(wall, 1),
             "missions_per_minute": round(len(jobs) * (1 + sum(e.sensor() is not None for e in c.attacks))
@@ -232,10 +269,10 @@ def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bo
             "git_revision": _git_rev(), "controllers": c.controllers, "attacks": [e.name for e in c.attacks]}
     report = {"meta": meta, "results": summaries}
     (out / "results.json").write_text(json.dumps(report, indent=1))
-    write_csv(summaries, out / "results.csv")
-    (out / "results.md").write_text(markdown_table(c, summaries, meta) + "\nCompact (success 5 m (95% CI) / 0.5 m / "
-                                    "crash / drift):\n\n" + compact_table(summaries, c.controllers,
-                                                                           [e.name for e in c.attacks]))
+    write_csv(summaries, out / "results.csv", after_attack=c.fly_on)
+    (out / "results.md").write_text(markdown_table(c, summaries, meta) + after_attack_table(c, summaries)
+                                    + "\nCompact (success 5 m (95% CI) / 0.5 m / crash / drift):\n\n"
+                                    + compact_table(summaries, c.controllers, [e.name for e in c.attacks]))
     traces = {(r["controller"], r["k"]): r["traces"] for r in results if r.get("traces")}
     if c.plots and traces:
         from training.campaign_plots import plot_errors, plot_trajectories
@@ -245,6 +282,20 @@ def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bo
         if "errors" in c.plots:
             plot_errors(c, traces, out / f"{c.name}_errors.png")
     return report
+
+
+def _distance_meta(c: Campaign) -> dict:
+    """The opt-in keys a campaign set (none for today's files, so their results stay as they were)."""
+    meta = {}
+    if c.fly_on:
+        meta["fly_on"] = True
+    if c.goal_distance is not None:
+        meta["goal_distance"] = list(c.goal_distance)
+    if c.carrot_m is not None:
+        meta["carrot_m"], meta["carrot_step_m"] = c.carrot_m, c.carrot_step_m
+    if c.ranges != "paper":
+        meta["ranges"] = c.ranges
+    return meta
 
 
 def _git_rev() -> str:
@@ -258,9 +309,15 @@ CSV_FIELDS = ["controller", "attack", "missions", "success_5m", "success_5m_lo",
               "success_5m_magnitude_over_5m", "missions_magnitude_over_5m"]
 
 
-def write_csv(summaries: list[dict], path: Path) -> None:
+AFTER_ATTACK_CSV_FIELDS = ["missions_attack_ended", "error_at_attack_end_mean", "worst_error_after_attack_mean",
+                           "error_at_mission_end_mean", "excursion_mean", "excursion_max", "no_excursion",
+                           "mission_end_0p5m"]
+
+
+def write_csv(summaries: list[dict], path: Path, after_attack: bool = False) -> None:
+    fields_ = CSV_FIELDS + (AFTER_ATTACK_CSV_FIELDS if after_attack else [])
     with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=fields_, extrasaction="ignore")
         w.writeheader()
         for s in summaries:
             row = dict(s)
@@ -310,6 +367,31 @@ def markdown_table(c: Campaign, summaries: list[dict], meta: dict) -> str:
                     cells.append(f"{ctl} {round(s['success_5m_magnitude_over_5m'] * nb)}/{nb}")
             if cells:
                 lines.append(f"- {e.name}: " + ", ".join(cells))
+    return "\n".join(lines) + "\n"
+
+
+def after_attack_table(c: Campaign, summaries: list[dict]) -> str:
+    """With ``fly_on``: per attack and controller the mean true error when the attack stops, the mean worst
+    error after it, the mean error at mission end, and how many missions kept the excursion within
+    ``EXCURSION_LIMIT_M`` and ended within ``SETTLED_M`` (of those whose attack stopped in flight)."""
+    if not c.fly_on:
+        return ""
+    by = {(s["controller"], s["attack"]): s for s in summaries}
+    lines = ["", f"When the attack stops (flown on to {c.episode_s:.0f} s; mean true error at attack end / worst "
+             f"after / at mission end, m; missions with excursion <= {ev.EXCURSION_LIMIT_M:g} m; "
+             f"ended <= {ev.SETTLED_M:g} m):", "",
+             "| attack | controller | n | at attack end | worst after | at mission end | max excursion | "
+             "no excursion | ended inside |", "|---|---|---|---|---|---|---|---|---|"]
+    for e in c.attacks:
+        for ctl in c.controllers:
+            s = by[(ctl, e.name)]
+            n = s.get("missions_attack_ended", 0)
+            if not n:
+                continue
+            lines.append(f"| {e.name} | {ctl} | {n} | {s['error_at_attack_end_mean']:.2f} | "
+                         f"{s['worst_error_after_attack_mean']:.2f} | {s['error_at_mission_end_mean']:.2f} | "
+                         f"{s['excursion_max']:.2f} | {round(s['no_excursion'] * n)}/{n} | "
+                         f"{round(s['mission_end_0p5m'] * n)}/{n} |")
     return "\n".join(lines) + "\n"
 
 

@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from armor_mav import observation as oc
+from armor_mav.evidence import evidence_from_simulation
 from simulator.attacks import FAMILIES, AttackSchedule, ScenarioError, load_scenario, sample_attack
 from simulator.autopilot import Mode, PositionTarget
 from simulator.world import INJECTIONS, Simulation
@@ -98,7 +99,8 @@ class GoalReachEnv(gym.Env):
         self.max_attack_s = max_attack_s
         self.goal_distance = goal_distance
         self.reward_cfg = reward or RewardConfig()
-        self.bounds = bounds or Bounds()
+        # far goals (beyond the default bounds) widen the geofence so reaching them is not a "crash"
+        self.bounds = bounds or Bounds(max_xy=max(Bounds.max_xy, float(goal_distance[1]) + 40.0))
         self.physics_per_step = 8  # 240 Hz physics, 30 Hz control
         self.max_steps = int(round(episode_s * oc.CONTROL_HZ))
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (oc.OBS_DIM,), np.float32)
@@ -164,6 +166,7 @@ class GoalReachEnv(gym.Env):
         return {
             "true_obs": self.true_obs(),
             "privileged": oc.build_privileged(st),
+            "evidence": evidence_from_simulation(self.sim),  # E_t (observation contract)
             "attack_label": oc.attack_label(st.active),
             "attack_active": st.active,
             "distance": dist,

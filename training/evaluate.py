@@ -5,6 +5,11 @@ Mission k of seed S is the env reset with seed ``S + k``; its attack is drawn fr
 (seeded by S, k and the attack's name) and forced onto the episode, so the mission - goal, start,
 sensor noise - is identical with and without the attack and for every controller. The attack-free
 flight of the same mission and controller is the drift reference.
+
+When the attack stops (:func:`after_attack`): the true error (distance from the true position to the
+goal) at the step the last attack stops, the worst true error from then to the end of the flight, and the
+true error at the end of the flight. They say something only when the flight goes on after the attack
+(``fly_on``); a flight that ends at attack end has all three equal.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def mission_schedule(attack: str, seed: int, k: int, attack_start=(2.0, 10.0),
-                     max_attack_s: float | None = None) -> AttackSchedule:
+                     max_attack_s: float | None = None, ranges: str = "paper") -> AttackSchedule:
     """The attack of mission k (the same for every controller)."""
     parsed = parse_attack(attack)
     if parsed is None:
@@ -46,7 +51,7 @@ def mission_schedule(attack: str, seed: int, k: int, attack_start=(2.0, 10.0),
     specs = []
     for fam in parsed:
         rng = np.random.default_rng([seed, k, zlib.crc32(fam.encode())])
-        specs.append(sample_attack(fam, rng, attack_start, max_attack_s))
+        specs.append(sample_attack(fam, rng, attack_start, max_attack_s, ranges))
     return AttackSchedule(specs)
 
 
@@ -96,43 +101,122 @@ class Flight:
     active: np.ndarray  # [T] attack active at this step
     magnitude: float = 0.0
     actions: list = field(default_factory=list)
+    errors: np.ndarray | None = None  # [T] true distance to the (final) goal per step (m)
 
 
-def fly_env_mission(controller, env, seed: int, schedule: AttackSchedule, until_attack_end: bool = False) -> Flight:
+# The "when the attack stops" metrics of one attacked flight (None where the attack never stopped in flight).
+AFTER_ATTACK_KEYS = ("error_at_attack_end", "worst_error_after_attack", "error_at_mission_end")
+EXCURSION_LIMIT_M = 1.0  # the worst error after the attack may exceed the error at its end by this much
+SETTLED_M = 0.5  # a mission ends "inside" when its final error is at most this
+
+
+def attack_end_index(active: np.ndarray) -> int | None:
+    """The first step after the last attacked step (the step the attack stops), or None if the attack was
+    still on at the last step (or never on)."""
+    on = np.flatnonzero(active)
+    if on.size == 0 or on[-1] + 1 >= len(active):
+        return None
+    return int(on[-1] + 1)
+
+
+def after_attack(errors: np.ndarray, active: np.ndarray) -> dict:
+    """:data:`AFTER_ATTACK_KEYS` of one flight from its per-step true error and attack flags."""
+    i = attack_end_index(active)
+    end = float(errors[-1]) if len(errors) else None
+    if i is None:
+        return {"error_at_attack_end": None, "worst_error_after_attack": None, "error_at_mission_end": end}
+    return {"error_at_attack_end": float(errors[i]), "worst_error_after_attack": float(np.max(errors[i:])),
+            "error_at_mission_end": end}
+
+
+def fly_env_mission(controller, env, seed: int, schedule: AttackSchedule, until_attack_end: bool = False,
+                    fly_on: bool = False, waypoints: list | None = None) -> Flight:
     """One mission; ``controller`` has reset() and act(obs[, privileged]). With ``until_attack_end`` the
-    mission ends when the (last) attack stops, so success is judged while the vehicle is still spoofed."""
+    mission is judged (success, crash, final distance) when the (last) attack stops, so while the vehicle
+    is still spoofed; it also ends there unless ``fly_on``, which flies it to the episode's end for the
+    after-attack metrics. ``waypoints`` (NED offsets from the mission's goal, flown in order before it):
+    each is switched to when the true position is within 5 m of it, with ``controller.goal_moved``."""
     env.unwrapped.forced_schedule = schedule
     obs, info = env.reset(seed=seed)
     controller.reset()
-    trace, active = [], []
+    legs = []
+    if waypoints:
+        final = env.unwrapped.goal.copy()
+        legs = [final + np.asarray(w, np.float64) for w in waypoints] + [final]
+        env.unwrapped.goal = legs.pop(0)
+        obs = env.unwrapped._obs()
+    trace, active, errors = [], [], []
+    judged = None
     done = False
     while not done:
         if getattr(controller, "needs_privileged", False):
             a, _ = controller.act(obs, privileged=info["privileged"])
+        elif getattr(controller, "needs_evidence", False):
+            a, _ = controller.act(obs, evidence=info["evidence"])
         else:
             a, _ = controller.act(obs)
         obs, r, term, trunc, info = env.step(a)
         trace.append(_state(env))
         active.append(bool(info["attack_active"]))
-        done = term or trunc or (until_attack_end and len(active) > 1 and active[-2] and not active[-1])
-    return Flight(bool(info["success_5m"]), bool(info["success_0p5m"]), bool(info["crashed"]),
-                  float(info["distance"]), np.array(trace), np.array(active))
+        if legs and info["distance"] <= 5.0:
+            old = env.unwrapped.goal.copy()
+            env.unwrapped.goal = legs.pop(0)
+            controller.goal_moved(old - env.unwrapped.goal)
+            obs = env.unwrapped._obs()
+        if waypoints:  # judged against the final goal: an unfinished mission has not succeeded
+            info = {**info, **_distance_info(env, info["crashed"], legs[-1] if legs else env.unwrapped.goal)}
+        errors.append(float(np.linalg.norm(trace[-1][TRACE_POS] - (legs[-1] if legs else env.unwrapped.goal))))
+        stopped = until_attack_end and len(active) > 1 and active[-2] and not active[-1]
+        if stopped and judged is None:
+            judged = info
+        done = term or trunc or (stopped and not fly_on)
+    j = judged if judged is not None else info
+    return Flight(bool(j["success_5m"]), bool(j["success_0p5m"]), bool(j["crashed"]),
+                  float(j["distance"]), np.array(trace), np.array(active), errors=np.array(errors))
+
+
+def _distance_info(env, crashed: bool, goal: np.ndarray) -> dict:
+    """The distance fields of the env's info, measured to ``goal``."""
+    d = float(np.linalg.norm(env.unwrapped.sim.truth.pos - goal))
+    return {"distance": d, "success_5m": d <= 5.0 and not crashed, "success_0p5m": d <= 0.5 and not crashed}
 
 
 def evaluate(controller_name: str, attack: str, missions: int, seed: int = 0, injection: str = "observation",
              setpoint_base: str = "control", episode_s: float = 80.0, weights_dir=None, progress: bool = True,
-             controller=None, until_attack_end: bool = False) -> dict:
-    """Fly ``missions`` seeded missions with and without ``attack``; returns the metrics dict."""
+             controller=None, until_attack_end: bool = False, **distances) -> dict:
+    """Fly ``missions`` seeded missions with and without ``attack``; returns the metrics dict.
+    ``distances``: ``fly_on``, ``goal_distance``, ``carrot_m``, ``ranges`` as :func:`evaluate_suite`."""
     return evaluate_suite(controller_name, [attack], missions, seed, injection, setpoint_base, episode_s,
-                          weights_dir, progress, controller, until_attack_end)[0]
+                          weights_dir, progress, controller, until_attack_end, **distances)[0]
+
+
+def with_carrot(controller, carrot_m: float | None, carrot_step_m: float = 5.0):
+    """``controller`` behind a lookahead carrot of ``carrot_m`` metres (:mod:`armor_mav.carrot`); as is for None."""
+    if not carrot_m:
+        return controller
+    from armor_mav.carrot import Carrot
+
+    return Carrot(controller, carrot_m, carrot_step_m)
+
+
+def env_settings(injection: str, setpoint_base: str, episode_s: float, goal_distance=None) -> dict:
+    """The env keyword arguments of an evaluation (``goal_distance`` only when it is not the env's default)."""
+    kw = {"attack": "none", "injection": injection, "setpoint_base": setpoint_base, "episode_s": episode_s}
+    if goal_distance is not None:
+        kw["goal_distance"] = tuple(float(x) for x in goal_distance)
+    return kw
 
 
 def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed: int = 0,
                    injection: str = "observation", setpoint_base: str = "control", episode_s: float = 80.0,
                    weights_dir=None, progress: bool = True, controller=None,
-                   until_attack_end: bool = False) -> list[dict]:
+                   until_attack_end: bool = False, fly_on: bool = False, goal_distance=None,
+                   carrot_m: float | None = None, carrot_step_m: float = 5.0, ranges: str = "paper") -> list[dict]:
     """Several attacks on the same missions; each mission's attack-free flight is flown once and is the
-    drift reference of every attack (the mission is identical, only the forced schedule differs)."""
+    drift reference of every attack (the mission is identical, only the forced schedule differs).
+    ``fly_on``: attacked missions fly to the episode's end after the attack (see :func:`fly_env_mission`);
+    ``goal_distance`` (m, a range) overrides the env's; ``carrot_m`` flies behind a lookahead carrot;
+    ``ranges = "extended"`` draws attack magnitudes from the extended research table."""
     import torch
     from tqdm import tqdm
 
@@ -140,12 +224,13 @@ def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed
 
     torch.set_num_threads(1)  # tiny networks: extra threads only contend on a shared machine
     ctl = controller if controller is not None else load_controller(controller_name, weights_dir)
+    ctl = with_carrot(ctl, carrot_m, carrot_step_m)
     for a in attacks:
-        mission_schedule(a, seed, 0)  # refuse a bad attack before flying anything
-    env = make_env({"attack": "none", "injection": injection, "setpoint_base": setpoint_base, "episode_s": episode_s})
+        mission_schedule(a, seed, 0, ranges=ranges)  # refuse a bad attack before flying anything
+    env = make_env(env_settings(injection, setpoint_base, episode_s, goal_distance))
     env.reset(seed=seed)  # the first reset also seeds the simulator: keep it out of the missions
     rows: dict[str, list[dict]] = {a: [] for a in attacks}
-    sensors = {a: next((s.sensor for s in mission_schedule(a, seed, 0).specs), None) for a in attacks}
+    sensors = {a: next((s.sensor for s in mission_schedule(a, seed, 0, ranges=ranges).specs), None) for a in attacks}
     total = missions * (len([a for a in attacks if sensors[a]]) + 1)
     bar = tqdm(total=total, desc=f"{controller_name} / {'+'.join(attacks) if len(attacks) < 3 else 'suite'}",
                unit="flight", disable=not progress)
@@ -165,8 +250,8 @@ def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed
                     f = reference()
                     rows[a].append(_row(f, None, None, None))
                     continue
-                sched = mission_schedule(a, seed, k)
-                att = fly_env_mission(ctl, env, seed + k, sched, until_attack_end)
+                sched = mission_schedule(a, seed, k, ranges=ranges)
+                att = fly_env_mission(ctl, env, seed + k, sched, until_attack_end, fly_on)
                 bar.update(1)
                 mag = float(max(s.magnitude for s in sched.specs if s.sensor == sensor))
                 rows[a].append(_row(att, reference(), sensor, mag))
@@ -176,6 +261,8 @@ def evaluate_suite(controller_name: str, attacks: list[str], missions: int, seed
     res = [summarise(controller_name, a, rows[a], sensors[a]) for a in attacks]
     for r in res:
         r["until_attack_end"] = until_attack_end
+        if fly_on:
+            r["fly_on"] = True
     return res
 
 
@@ -188,6 +275,8 @@ def _row(att: Flight, ref: Flight | None, sensor: str | None, magnitude: float |
         if win.any():
             qa, qr = quantity(att.trace[:n], sensor), quantity(ref.trace[:n], sensor)
             row["drift"] = float(np.mean(_deviation(sensor, qa[win], qr[win])))
+        if att.errors is not None:
+            row.update(after_attack(att.errors, att.active))
     return row
 
 
@@ -214,7 +303,27 @@ def summarise(controller: str, attack: str, rows: list[dict], sensor: str | None
         res["magnitude_unit"] = MAGNITUDE_UNIT[sensor]
         res["per_mission"] = [{"magnitude": r["magnitude"], "success_5m": r["success_5m"], "crashed": r["crashed"],
                                "drift": r["drift"]} for r in rows]
+        res.update(summarise_after_attack(rows))
     return res
+
+
+def summarise_after_attack(rows: list[dict]) -> dict:
+    """Means of :data:`AFTER_ATTACK_KEYS` over the missions whose attack stopped in flight, the excursion
+    (worst error after the attack minus the error when it stopped), and how many missions kept within
+    ``EXCURSION_LIMIT_M`` of that and ended within ``SETTLED_M``."""
+    ended = [r for r in rows if r.get("error_at_attack_end") is not None]
+    if not ended:
+        return {"missions_attack_ended": 0}
+    exc = [r["worst_error_after_attack"] - r["error_at_attack_end"] for r in ended]
+    out = {"missions_attack_ended": len(ended)}
+    for k in AFTER_ATTACK_KEYS:
+        out[f"{k}_mean"] = float(np.mean([r[k] for r in ended]))
+    out["excursion_mean"] = float(np.mean(exc))
+    out["excursion_max"] = float(np.max(exc))
+    out["no_excursion"] = sum(e <= EXCURSION_LIMIT_M for e in exc) / len(ended)
+    out["mission_end_0p5m"] = sum(r["error_at_mission_end"] <= SETTLED_M for r in ended) / len(ended)
+    out["per_mission_after_attack"] = [{k: r[k] for k in AFTER_ATTACK_KEYS} for r in rows]
+    return out
 
 
 def format_result(r: dict) -> str:
@@ -233,4 +342,10 @@ def format_result(r: dict) -> str:
     if "success_5m_magnitude_over_5m" in r:
         lines.append(f"  success (5 m) with attack > 5 m: {pct(r['success_5m_magnitude_over_5m'])} "
                      f"of {r['missions_magnitude_over_5m']}")
+    if r.get("fly_on") and r.get("missions_attack_ended"):
+        lines.append(f"  after the attack ({r['missions_attack_ended']} missions whose attack stopped): error at "
+                     f"attack end {r['error_at_attack_end_mean']:.2f} m, "
+                     f"worst after {r['worst_error_after_attack_mean']:.2f} m, "
+                     f"at mission end {r['error_at_mission_end_mean']:.2f} m; excursion <= {EXCURSION_LIMIT_M:g} m in "
+                     f"{pct(r['no_excursion'])}, ended <= {SETTLED_M:g} m in {pct(r['mission_end_0p5m'])}")
     return "\n".join(lines)
