@@ -105,4 +105,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run as ``python -m armor_mav.cli``: use the importable module, so the UserError that sub-commands raise
+    # (``from armor_mav.cli import UserError``) is the class main() catches, not a second copy in __main__
+    from armor_mav.cli import main as _main
+
+    sys.exit(_main())

@@ -86,3 +86,17 @@ def test_replay_of_ticks_without_t_boot(tmp_path):
     _log(path, [tick, {**tick, "tick": 2}])
     p, _ = cli("replay", str(path))
     assert_one_line_error(p, "t_boot", "old.mcap")
+
+
+@pytest.mark.parametrize("args, words", [
+    (("--missions", "0"), ("--missions",)),
+    (("--goal-distance", "5"), ("--goal-distance", "MIN,MAX")),
+    (("--goal-distance", "20,5"), ("--goal-distance",)),
+    (("--carrot", "-1"), ("--carrot",)),
+    (("--fly-on",), ("--until-attack-end",)),
+])
+def test_evaluate_refuses_bad_options_in_one_line(args, words):
+    """Also as ``python -m armor_mav.cli``, where a sub-command's UserError must still be the one main() catches."""
+    p, _ = cli("evaluate", "--controller", "pid", "--attack", "gps", *args)
+    assert p.returncode == 2
+    assert_one_line_error(p, *words)
