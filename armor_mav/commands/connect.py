@@ -48,6 +48,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fence-radius", type=float, default=100.0, help="geofence radius around the origin (m)")
     p.add_argument("--fence-alt", type=float, default=60.0, help="geofence ceiling (m)")
     p.add_argument("--discover-timeout", type=float, default=30.0, help="seconds to wait for the autopilot")
+    p.add_argument("--ready-timeout", type=float, default=120.0, metavar="S",
+                   help="seconds, from discovery, that a booting autopilot may take to give a position estimate "
+                        "and accept arming (its pre-arm refusals are shown; default 120)")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: sign everything sent with the key in FILE ('armor-mav key new FILE')")
     p.add_argument("--require-signed", action="store_true",
@@ -138,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--alert-threshold {args.alert_threshold} out of range (0..1]")
     if args.fly_for is not None and args.fly_for <= 0:
         raise ValueError("--fly-for must be positive")
+    if not (math.isfinite(args.ready_timeout) and args.ready_timeout > 0):
+        raise ValueError(f"--ready-timeout {args.ready_timeout} must be a positive number of seconds")
     if args.sysid is not None and not 1 <= args.sysid <= 255:
         raise ValueError(f"--sysid {args.sysid} out of range (1..255)")
     cfg = DaemonConfig(url=url, controller=args.controller, sysid=args.sysid, waypoints=waypoints,
@@ -145,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
                        takeoff_alt=args.takeoff, rate_hz=rate, log_dir=Path(args.log_dir) if args.log_dir else None,
                        exit_at_goal=args.exit_at_goal, land_at_end=args.land_at_end, fly_for_s=args.fly_for,
                        alerts=AlertConfig(threshold=args.alert_threshold, clear=min(0.4, args.alert_threshold)),
-                       discover_timeout_s=args.discover_timeout,
+                       discover_timeout_s=args.discover_timeout, ready_timeout_s=args.ready_timeout,
                        log_max_bytes=int(args.log_max_mb * 1e6) if args.log_max_mb else None,
                        safety=fence,
                        verbose=not args.quiet)

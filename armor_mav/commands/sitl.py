@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--truth-on-companion", action="store_true",
                    help="also publish ground truth (HIL_STATE_QUATERNION, ATK_STATE) on the API link")
     s.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
+    s.add_argument("--boot-delay", type=float, default=0.0, metavar="S",
+                   help="boot like a real autopilot: no position estimate for the first S simulated seconds, "
+                        "arming refused (PX4's pre-arm texts) until 2 S; default 0, ready at once")
     s.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: sign everything sent and refuse unsigned commands, setpoints, "
                         "parameter sets and mode changes (key file from 'armor-mav key new FILE')")
@@ -45,10 +48,10 @@ def run(args: argparse.Namespace) -> int:
 
     import simulator.quiet_pybullet  # noqa: F401  (pybullet without its stderr banner)
     from armor_mav.cli import UserError
+    from armor_mav.signing_key import read_key_file
     from simulator.sitl import DEFAULT_HOME, LinkSpec, SitlConfig, SitlServer, parse_link
     from simulator.sitl.geo import parse_home
     from simulator.sitl.server import stdout_log
-    from simulator.sitl.signing import read_key_file
 
     if args.duration is not None and not args.duration > 0:
         raise UserError(f"--duration must be positive, got {args.duration}")
@@ -64,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
                      lockstep_period=args.lockstep_period, lockstep_timeout=args.lockstep_timeout,
                      scenario=args.scenario, home=parse_home(args.home) if args.home else DEFAULT_HOME,
                      seed=args.seed, injection=args.injection, links=tuple(links), duration=args.duration,
-                     log=None if args.quiet else stdout_log, signing_key=key)
+                     log=None if args.quiet else stdout_log, signing_key=key, boot_delay=args.boot_delay)
     server = SitlServer(cfg)
 
     def stop(signum, frame) -> None:

@@ -20,8 +20,9 @@ PX4_AUTO = 4  # the main mode whose sub-modes are told apart
 APM_MODES = {"STABILIZE": 0, "ACRO": 1, "ALTHOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6,
              "LAND": 9, "POSHOLD": 16, "BRAKE": 17}
 # What our generic names mean on each autopilot.
-_GENERIC = {PX4: {"offboard": "OFFBOARD", "hold": "HOLD", "land": "LAND", "takeoff": "TAKEOFF"},
-            ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "takeoff": "GUIDED"}}
+# "brake" is where a hand-back goes when "hold" is refused (ArduPilot's LOITER needs a good position).
+_GENERIC = {PX4: {"offboard": "OFFBOARD", "hold": "HOLD", "land": "LAND", "takeoff": "TAKEOFF", "brake": "HOLD"},
+            ARDUPILOT: {"offboard": "GUIDED", "hold": "LOITER", "land": "LAND", "takeoff": "GUIDED", "brake": "BRAKE"}}
 
 
 def autopilot_kind(heartbeat: Any) -> str | None:
@@ -48,7 +49,7 @@ def mode_name(kind: str, custom_mode: int) -> str:
 
 
 def generic_mode(kind: str, what: str) -> str:
-    """The autopilot's name for offboard / hold / land / takeoff."""
+    """The autopilot's name for offboard / hold / land / takeoff / brake."""
     return _GENERIC[kind][what]
 
 

@@ -29,7 +29,8 @@ class DaemonConfig:
     land_at_end: bool = False
     heartbeat_timeout_s: float = 3.0
     discover_timeout_s: float = 30.0
-    telemetry_timeout_s: float = 10.0
+    telemetry_timeout_s: float = 10.0  # for the first telemetry (ATTITUDE) after discovery
+    ready_timeout_s: float = 120.0  # for the position estimate and an accepted arming, through the autopilot's boot
     prestream_s: float = 0.5  # autopilot time of hold setpoints before asking for OFFBOARD
     mode_timeout_s: float = 5.0
     takeoff_timeout_s: float = 60.0

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -25,14 +24,31 @@ STALE_HOLD_EVERY_S = 0.1  # hold setpoints while telemetry is stale: 10 Hz
 class HoldGuard:
     """A thread, so it runs even while the event loop is stuck in a slow controller: in control, if no
     setpoint went out for ``guard_s``, it sends the hold setpoint (PX4 would otherwise leave OFFBOARD
-    after COM_OF_LOSS_T). The watchdog reports its holds once the event loop runs again."""
+    after COM_OF_LOSS_T). The watchdog reports its holds once the event loop runs again.
+
+    Each hold is put down to its cause. ``telemetry_holds``: the event loop was running (the watchdog
+    beat within the last two periods, :meth:`loop_beat`) but no LOCAL_POSITION_NED had come for
+    ``guard_s``, so no tick was due - the telemetry stalled. ``holds``: the loop itself was stuck (a slow
+    controller, a long pause), so a tick that was due did not go out."""
 
     def __init__(self, tx: Sender, in_control: Callable[[], bool], hold: Callable[[], np.ndarray],
-                 guard_s: float) -> None:
+                 guard_s: float, telemetry_age: Callable[[], float] = lambda: 0.0) -> None:
         self.tx, self.in_control, self.hold, self.guard_s = tx, in_control, hold, guard_s
+        self.telemetry_age = telemetry_age
         self.holds = 0
+        self.telemetry_holds = 0
+        self._loop_seen = time.monotonic()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="armor-hold-guard", daemon=True)
+
+    def loop_beat(self) -> None:
+        """The event loop is running (called by the watchdog every period)."""
+        self._loop_seen = time.monotonic()
+
+    def cause(self) -> str:
+        """Why a hold is needed now: "telemetry" or "controller"."""
+        loop_running = time.monotonic() - self._loop_seen < 2 * WATCHDOG_PERIOD_S
+        return "telemetry" if loop_running and self.telemetry_age() >= self.guard_s else "controller"
 
     def start(self) -> None:
         self._thread.start()
@@ -46,7 +62,10 @@ class HoldGuard:
             if not self.in_control() or time.monotonic() - self.tx.last_setpoint_wall < self.guard_s:
                 continue
             if self.tx.position_unlogged(self.hold()):
-                self.holds += 1
+                if self.cause() == "telemetry":
+                    self.telemetry_holds += 1
+                else:
+                    self.holds += 1
 
 
 class Watchdog:
@@ -60,6 +79,7 @@ class Watchdog:
         self.cfg, self.state, self.tx, self.recorder, self.guard = cfg, state, tx, recorder, guard
         self.phase, self.hold, self.request_stop = phase, hold, request_stop
         self._guard_reported = 0
+        self._telemetry_reported = 0
         self._stale_reported = False
 
     async def run(self) -> None:
@@ -69,18 +89,24 @@ class Watchdog:
 
     def check(self) -> None:
         tx, st = self.tx, self.state
+        self.guard.loop_beat()
         self.recorder.maybe_flush()
         holds = self.guard.holds
         if holds != self._guard_reported:
             n, self._guard_reported = holds - self._guard_reported, holds
             tx.statustext("ARMOR hold: controller late", "warning")
             self.recorder.record(SafetyRecord("controller late (hold guard)", holds=n))
+        holds = self.guard.telemetry_holds
+        if holds != self._telemetry_reported:
+            n, self._telemetry_reported = holds - self._telemetry_reported, holds
+            tx.statustext("ARMOR hold: telemetry late", "warning")
+            self.recorder.record(SafetyRecord("telemetry late (hold guard)", holds=n))
         if st.sysid is not None and st.heartbeat_age() > self.cfg.heartbeat_timeout_s:
             self.request_stop(EXIT_LINK_LOST, f"link lost: no heartbeat for {self.cfg.heartbeat_timeout_s:.0f} s")
         phase = self.phase()
         if phase not in KEEPALIVE_PHASES and phase != ACTIVE:
             return
-        age = time.perf_counter() - st.local_rx if st.local_rx else math.inf
+        age = st.telemetry_age()
         if age <= self.cfg.stale_wall_s:
             self._stale_reported = False
             return

@@ -1,10 +1,15 @@
 """The mission sequence, as async steps that await the vehicle (in the manner of a MAVSDK script).
 
-Discover the autopilot -> request telemetry -> optionally arm and take off -> stream hold
+Discover the autopilot -> request telemetry -> wait, through the autopilot's boot, for its position
+estimate -> optionally arm (retried while the pre-arm checks refuse) and take off -> stream hold
 setpoints, then ask for OFFBOARD (PX4) / GUIDED (ArduPilot) and confirm it from the heartbeat ->
-control until a stop is requested -> hand the vehicle back in HOLD (or LAND). Commands await their
-COMMAND_ACK future, mode changes await the heartbeat that shows the mode, and every wait ends at
-once on a stop request (:mod:`.waiting`).
+control until a stop is requested -> hand the vehicle back in HOLD (PX4) / LOITER, else BRAKE
+(ArduPilot), or LAND. Commands await their COMMAND_ACK future, mode changes await the heartbeat that
+shows the mode, and every wait ends at once on a stop request (:mod:`.waiting`).
+
+Take-off: PX4 arms, then climbs on NAV_TAKEOFF to MIS_TAKEOFF_ALT. ArduPilot switches to GUIDED,
+arms and gets NAV_TAKEOFF with the altitude at once, since it disarms by itself a few seconds after
+arming without a climb (DISARM_DELAY); if it disarms before the climb, the sequence runs once more.
 """
 
 from __future__ import annotations
@@ -13,10 +18,11 @@ import asyncio
 import time
 from typing import Any, Protocol
 
+from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink
 
 from armor_mav.daemon import phases as ph
-from armor_mav.daemon.autopilot_modes import ARDUPILOT, PX4, generic_mode, set_mode_params
+from armor_mav.daemon.autopilot_modes import ARDUPILOT, generic_mode, set_mode_params
 from armor_mav.daemon.config import DaemonConfig
 from armor_mav.daemon.connection import AUTOPILOT_COMP_ID, COMP_ID
 from armor_mav.daemon.phases import Stop
@@ -36,6 +42,14 @@ STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: None, mavlink.MAVLINK_MSG_
            mavlink.MAVLINK_MSG_ID_ALTITUDE: 10, mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1}
 # Messages requested once: where local NED is anchored.
 REQUESTED = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+# ArduPilot: EKF_STATUS_REPORT instead of PX4's ESTIMATOR_STATUS, and no ODOMETRY (it has no stream for it)
+ARDUPILOT_STREAMS = {**{k: v for k, v in STREAMS.items() if k not in (mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
+                                                                       mavlink.MAVLINK_MSG_ID_ODOMETRY)},
+                     apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1}
+ANCHOR_RETRY_S = 2.0  # while booting: ask again for the NED anchor this often
+ARM_RETRY_S = 1.5  # between two arming attempts the autopilot refused
+TEXT_GRACE_S = 0.2  # after a refusal, for the autopilot's STATUSTEXT saying why
+TAKEOFF_TRIES = 2  # ArduPilot: GUIDED -> arm -> NAV_TAKEOFF, once more after an auto-disarm
 ACK_WAIT_S = 1.5  # after an accepted DO_SET_MODE, how long to wait for a heartbeat showing the mode
 REFUSED_PAUSE_S = 0.2  # after a refused DO_SET_MODE, before asking again
 
@@ -124,9 +138,13 @@ class Mission:
 
     def request_streams(self) -> None:
         """SET_MESSAGE_INTERVAL for the telemetry we use, REQUEST_MESSAGE for the NED anchor."""
-        for msg_id, hz in STREAMS.items():
+        streams = ARDUPILOT_STREAMS if self.state.kind == ARDUPILOT else STREAMS
+        for msg_id, hz in streams.items():
             interval = -1 if hz == 0 else int(1e6 / (self.cfg.rate_hz if hz is None else hz))
             self.tx.send(self._command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval))
+        self.request_anchor()
+
+    def request_anchor(self) -> None:
         for msg_id in REQUESTED:
             self.tx.send(self._command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, 0, msg_id))
 
@@ -138,13 +156,15 @@ class Mission:
         await waits.until(lambda: st.sysid is not None and st.heartbeats > 0, cfg.discover_timeout_s,
                           "an autopilot heartbeat", ph.EXIT_REFUSED)
         self.host.set_phase(ph.SETUP)
+        ready_by = time.monotonic() + cfg.ready_timeout_s
         self.request_streams()
-        await waits.until(st.has_telemetry, cfg.telemetry_timeout_s, "LOCAL_POSITION_NED and ATTITUDE telemetry",
-                          ph.EXIT_REFUSED)
+        await waits.until(lambda: st.attitude is not None, cfg.telemetry_timeout_s,
+                          "LOCAL_POSITION_NED and ATTITUDE telemetry", ph.EXIT_REFUSED)
+        await self._wait_position(ready_by)
         if not st.in_air():
             if cfg.takeoff_alt is None:
                 raise Stop(ph.EXIT_REFUSED, "the vehicle is on the ground: pass --takeoff ALT to take off")
-            await self._takeoff(cfg.takeoff_alt)
+            await self._takeoff(cfg.takeoff_alt, ready_by)
         self.tick.safety.reset(st.position())
         self.host.set_phase(ph.PRESTREAM)
         t_start = st.local.time_boot_ms
@@ -158,39 +178,124 @@ class Mission:
         self.tx.statustext(f"ARMOR: {cfg.controller} in control")
         await waits.stopped()
 
-    async def _takeoff(self, alt: float) -> None:
-        self.host.set_phase(ph.TAKEOFF, f"to {alt:.1f} m")
-        st, kind = self.state, self.state.kind
-        if kind == ARDUPILOT and not await self.set_mode("offboard", self.cfg.mode_timeout_s):
-            raise Stop(ph.EXIT_ERROR, "could not switch to GUIDED for take-off")
-        if kind == PX4:
-            # PX4 climbs to MIS_TAKEOFF_ALT when NAV_TAKEOFF's altitude is NaN
-            self.tx.send(self.tx.mav.param_set_encode(st.sysid, AUTOPILOT_COMP_ID, b"MIS_TAKEOFF_ALT", float(alt),
-                                                      mavlink.MAV_PARAM_TYPE_REAL32))
-            await asyncio.sleep(0.1)
-        if not st.armed:
+    def _last_words(self) -> str:
+        return f"; the autopilot last said: {self.state.last_text!r}" if self.state.last_text else ""
+
+    async def _wait_position(self, ready_by: float) -> None:
+        """Through the autopilot's boot: wait for LOCAL_POSITION_NED (its position estimate), asking again
+        for the NED anchor (GPS_GLOBAL_ORIGIN, HOME_POSITION) until one came."""
+        st, waits = self.state, self.waits
+        if st.local is not None:
+            return
+        self.host.say(f"waiting up to {self.cfg.ready_timeout_s:g} s for the autopilot's position estimate "
+                      "(LOCAL_POSITION_NED): it may still be booting")
+        t0 = time.monotonic()
+        while not await waits.holds(lambda: st.local is not None,
+                                    max(0.0, min(ANCHOR_RETRY_S, ready_by - time.monotonic()))):
+            if time.monotonic() >= ready_by:
+                raise Stop(ph.EXIT_REFUSED, f"timed out after {self.cfg.ready_timeout_s:g} s waiting for a position "
+                                            f"estimate (LOCAL_POSITION_NED){self._last_words()}")
+            if st.reference() is None:
+                self.request_anchor()
+        self.host.say(f"position estimate after {time.monotonic() - t0:.1f} s")
+
+    async def _arm(self, ready_by: float) -> None:
+        """Arm, asking again every ARM_RETRY_S while the autopilot refuses (its pre-arm checks), until ``ready_by``."""
+        st = self.state
+        said, refusals = "", 0
+        while True:
             res = await self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-            if res != mavlink.MAV_RESULT_ACCEPTED:
-                raise Stop(ph.EXIT_ERROR, f"arming refused (result {res})")
+            if res == mavlink.MAV_RESULT_ACCEPTED:
+                if refusals:
+                    self.host.say(f"armed after {refusals} refused attempts")
+                return
+            refusals += 1
+            await self.waits.sleep(TEXT_GRACE_S)
+            reason = result_name(res) + (f": {st.last_text}" if st.last_text else "")
+            if time.monotonic() + ARM_RETRY_S > ready_by:
+                raise Stop(ph.EXIT_ERROR, f"arming refused for {self.cfg.ready_timeout_s:g} s ({reason})")
+            if reason != said:
+                self.host.say(f"arming refused ({reason}); asking again every {ARM_RETRY_S:g} s")
+                said = reason
+            await self.waits.sleep(ARM_RETRY_S - TEXT_GRACE_S)
+
+    async def _takeoff(self, alt: float, ready_by: float) -> None:
+        self.host.set_phase(ph.TAKEOFF, f"to {alt:.1f} m")
+        if self.state.kind == ARDUPILOT:
+            await self._takeoff_ardupilot(alt, ready_by)
+        else:
+            await self._takeoff_px4(alt, ready_by)
+        self.host.say(f"at {-self.state.local.z:.1f} m")
+
+    async def _takeoff_px4(self, alt: float, ready_by: float) -> None:
+        st = self.state
+        # PX4 climbs to MIS_TAKEOFF_ALT when NAV_TAKEOFF's altitude is NaN
+        self.tx.send(self.tx.mav.param_set_encode(st.sysid, AUTOPILOT_COMP_ID, b"MIS_TAKEOFF_ALT", float(alt),
+                                                  mavlink.MAV_PARAM_TYPE_REAL32))
+        await asyncio.sleep(0.1)
+        if not st.armed:
+            await self._arm(ready_by)
         nan = float("nan")
-        p7 = nan if kind == PX4 else float(alt)
-        res = await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, p7)
+        res = await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, nan)
         if res != mavlink.MAV_RESULT_ACCEPTED:
             raise Stop(ph.EXIT_ERROR, f"take-off refused (result {res})")
         await self.waits.until(lambda: -st.local.z >= 0.9 * alt, self.cfg.takeoff_timeout_s, "the take-off altitude")
-        self.host.say(f"at {-st.local.z:.1f} m")
+
+    async def _takeoff_ardupilot(self, alt: float, ready_by: float) -> None:
+        """GUIDED -> arm -> NAV_TAKEOFF(alt) at once -> the climb; once more if it disarmed before climbing."""
+        st = self.state
+        nan = float("nan")
+        why = ""
+        for attempt in range(1, TAKEOFF_TRIES + 1):
+            if attempt > 1:
+                self.host.say(f"{why}: GUIDED, arm and take-off once more")
+            if not await self.set_mode("offboard", self.cfg.mode_timeout_s):
+                raise Stop(ph.EXIT_ERROR, "could not switch to GUIDED for take-off")
+            if not st.armed:
+                await self._arm(ready_by)
+            res = await self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, float(alt))
+            if res == mavlink.MAV_RESULT_ACCEPTED:
+                if await self._climb(alt):
+                    return
+                why = "the autopilot disarmed before the climb (its auto-disarm)"
+            else:
+                await self.waits.sleep(TEXT_GRACE_S)
+                why = f"take-off refused ({result_name(res)}{': ' + st.last_text if st.last_text else ''})"
+        raise Stop(ph.EXIT_ERROR, f"{why}, {TAKEOFF_TRIES} times: giving up")
+
+    async def _climb(self, alt: float) -> bool:
+        """Wait for 90 % of ``alt``: True there, False if the vehicle disarmed first."""
+        st = self.state
+        armed_seen = [st.armed]
+
+        def climbed_or_disarmed() -> bool:
+            armed_seen[0] = armed_seen[0] or st.armed
+            return -st.local.z >= 0.9 * alt or (armed_seen[0] and not st.armed)
+
+        await self.waits.until(climbed_or_disarmed, self.cfg.takeoff_timeout_s, "the take-off altitude")
+        return -st.local.z >= 0.9 * alt
 
     async def hand_back(self) -> None:
-        """Leave the vehicle in HOLD (or LAND); the service streams hold setpoints until the mode changed."""
+        """Leave the vehicle in HOLD / LOITER (else BRAKE), or LAND; the service streams hold setpoints until the
+        mode changed."""
         st = self.state
         if not self.offboard_engaged or self.host.phase == ph.YIELDED or \
                 st.heartbeat_age() > self.cfg.heartbeat_timeout_s:
             return
         if self.offboard_confirmed and st.mode != generic_mode(st.kind, "offboard"):
             return  # someone else already has it
-        what = "land" if self.cfg.land_at_end else "hold"
-        self.host.set_phase(ph.HANDBACK, f"to {generic_mode(st.kind, what)}")
-        if await self.set_mode(what, 3.0, check_stop=False):
-            self.tx.statustext(f"ARMOR: released, vehicle in {st.mode}")
-        else:
-            self.tx.statustext(f"ARMOR: hand-back to {what} not confirmed", "error")
+        choices = ("land",) if self.cfg.land_at_end else ("hold", "brake") if st.kind == ARDUPILOT else ("hold",)
+        self.host.set_phase(ph.HANDBACK, f"to {generic_mode(st.kind, choices[0])}")
+        for what in choices:
+            if await self.set_mode(what, 3.0, check_stop=False):
+                self.tx.statustext(f"ARMOR: released, vehicle in {st.mode}")
+                return
+        self.tx.statustext(f"ARMOR: hand-back to {choices[0]} not confirmed", "error")
+
+
+def result_name(result: int | None) -> str:
+    """A COMMAND_ACK result's name (``TEMPORARILY_REJECTED``), or ``no answer``."""
+    if result is None:
+        return "no answer"
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name.removeprefix("MAV_RESULT_") if entry is not None else str(result)

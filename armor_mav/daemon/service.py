@@ -37,6 +37,8 @@ from armor_mav.daemon.phases import (
     EXIT_LOG_FAILED,
     EXIT_OK,
     KEEPALIVE_PHASES,
+    SETUP,
+    TAKEOFF,
     Stop,
 )
 from armor_mav.daemon.recorder import FlightRecorder
@@ -49,6 +51,7 @@ from armor_mav.daemon.waiting import Waits
 from armor_mav.flightlog import FlightLog
 
 LOGGING_STOPPED = "ARMOR: logging stopped"  # STATUSTEXT (warning), sent once when the flight log fails
+BOOT_PHASES = (DISCOVER, SETUP, TAKEOFF)  # autopilot texts repeat here (pre-arm checks): each is shown once
 
 
 class Daemon:
@@ -68,12 +71,13 @@ class Daemon:
         self.clock = TimeSync()
         self.mission = Mission(cfg, self, self.state, self.tx, self.tick, self.waits)
         self.guard = HoldGuard(self.tx, lambda: self.phase == ACTIVE, lambda: self.tick.hold(self.state.position()),
-                               cfg.guard_s)
+                               cfg.guard_s, self.state.telemetry_age)
         self.watchdog = Watchdog(cfg, self.state, self.tx, self.recorder, self.guard, lambda: self.phase,
                                  self.tick.hold, self.request_stop)
         self.internal_error: str | None = None
         self.summary: dict[str, Any] = {}
         self._last_status = 0.0
+        self._boot_texts: set[str] = set()  # autopilot texts already shown before control
         self._handlers = {"HEARTBEAT": self._on_heartbeat, "LOCAL_POSITION_NED": self._on_local,
                           "ATTITUDE": self._on_attitude, "COMMAND_ACK": self.mission.on_ack,
                           "TIMESYNC": self._on_timesync, "GLOBAL_POSITION_INT": self.recorder.location,
@@ -190,8 +194,15 @@ class Daemon:
             self.recorder.truth(rec)
 
     def _on_statustext(self, m: Any) -> None:
-        text = (m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")).rstrip("\0")
-        self.say(f"autopilot: {text}")
+        """Show and log the autopilot's text; before control (its boot, pre-arm refusals) each text shows once."""
+        text = self.state.new_text
+        if text is None:  # a chunk of a longer text: shown once it is whole
+            return
+        if self.phase not in BOOT_PHASES:
+            self.say(f"autopilot: {text}")
+        elif text not in self._boot_texts:
+            self._boot_texts.add(text)
+            self.say(f"autopilot: {text}")
         self.recorder.autopilot_text(text, m.severity)
 
     # ================================================================ control tick
@@ -311,7 +322,7 @@ class Daemon:
                         "latency_p50_us": float(np.percentile(lat, 50)),
                         "latency_p99_us": float(np.percentile(lat, 99)),
                         "alerts": [a.text for a in self.tick.alerts], "safety_holds": self.tick.safety.holds,
-                        "guard_holds": self.guard.holds,
+                        "guard_holds": self.guard.holds, "telemetry_holds": self.guard.telemetry_holds,
                         "bad_packets": self.link.bad_packets, "signing_rejected": self.link.signing_rejected,
                         "wrong_sender": self.state.wrong_sender, "clock_refused": self.state.clock_refused,
                         "clock_restarts": self.state.clock_restarts,

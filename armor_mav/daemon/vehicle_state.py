@@ -18,13 +18,15 @@ from armor_mav.daemon.geodesy import ned_from_geodetic
 from armor_mav.daemon.records import GroundTruthRecord
 from armor_mav.observation import build_evidence
 
-TRUTH_MESSAGES = ("HIL_STATE_QUATERNION", "SIM_STATE")
+TRUTH_MESSAGES = ("HIL_STATE_QUATERNION", "SIM_STATE", "SIMSTATE")  # SIMSTATE: ArduPilot SITL's truth
 # Streams whose time_boot_ms must run forward: the ones a control tick is built from.
 CLOCKED = ("LOCAL_POSITION_NED", "ATTITUDE")
 # The sensor messages E_t is built from (the latest of each is kept), the first present of each group used.
 EVIDENCE_MESSAGES = ("OPTICAL_FLOW_RAD", "HIGHRES_IMU", "SCALED_IMU", "GPS_RAW_INT", "ALTITUDE", "ESTIMATOR_STATUS",
                      "EKF_STATUS_REPORT")
 HIGHRES_MAG = mavlink.HIGHRES_IMU_UPDATED_XMAG | mavlink.HIGHRES_IMU_UPDATED_YMAG | mavlink.HIGHRES_IMU_UPDATED_ZMAG
+STATUSTEXT_LEN = 50  # chars in one STATUSTEXT
+MAX_OPEN_TEXTS = 8  # chunked texts kept while waiting for their last chunk
 MAX_STAMP_AGE_S = 60.0  # a sensor stamp further from the tick than this is on another clock: use arrival times
 
 
@@ -83,6 +85,10 @@ class VehicleState:
     wrong_sender: int = 0  # messages in the autopilot's name from another address, refused
     clocks: dict[str, ClockGate] = field(default_factory=lambda: {t: ClockGate() for t in CLOCKED})
     sensors: dict[str, tuple[Any, float]] = field(default_factory=dict)  # E_t's messages: (latest, arrival s)
+    texts: int = 0  # STATUSTEXTs received from the autopilot, chunks joined
+    last_text: str = ""  # the latest of them
+    new_text: str | None = None  # the text the last STATUSTEXT completed (None: a chunk of one still coming)
+    _chunks: dict[int, dict[int, str]] = field(default_factory=dict)  # MAVLink 2 STATUSTEXT id -> seq -> part
 
     def from_autopilot(self, msg: Any) -> bool:
         """The message is from our autopilot: its system and component, and the address it was found at."""
@@ -139,7 +145,27 @@ class VehicleState:
             self.origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
         elif mtype in EVIDENCE_MESSAGES:
             self.sensors[mtype] = (msg, time.perf_counter())
+        elif mtype == "STATUSTEXT":
+            self.new_text = self._join_chunks(msg)
+            if self.new_text is not None:
+                self.texts += 1
+                self.last_text = self.new_text
         return True
+
+    def _join_chunks(self, msg: Any) -> str | None:
+        """A text longer than one STATUSTEXT comes in chunks sharing an ``id``; the last is shorter than the
+        field. Returns the whole text once complete, else None."""
+        text, sid = statustext(msg), getattr(msg, "id", 0)
+        if not sid:
+            return text
+        parts = self._chunks.setdefault(sid, {})
+        parts[int(msg.chunk_seq)] = text
+        if len(text) >= STATUSTEXT_LEN:
+            while len(self._chunks) > MAX_OPEN_TEXTS:  # chunks whose end was lost
+                self._chunks.pop(next(iter(self._chunks)))
+            return None
+        del self._chunks[sid]
+        return "".join(parts[k] for k in sorted(parts))
 
     def _sensor(self, *names: str, t_s: float) -> tuple[Any, float] | tuple[None, None]:
         """The latest of the first of ``names`` received, and its age (s) at autopilot time ``t_s``."""
@@ -211,6 +237,10 @@ class VehicleState:
         self.last_heartbeat = time.monotonic()
         self.heartbeats += 1
 
+    def telemetry_age(self) -> float:
+        """Wall seconds since the last LOCAL_POSITION_NED (inf before the first)."""
+        return time.perf_counter() - self.local_rx if self.local_rx else math.inf
+
     def heartbeat_age(self) -> float:
         return time.monotonic() - self.last_heartbeat if self.last_heartbeat else math.inf
 
@@ -233,8 +263,14 @@ class VehicleState:
         return self.origin or self.home
 
 
+def statustext(m: Any) -> str:
+    """A STATUSTEXT's text as a str, without the padding."""
+    return (m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")).rstrip("\0")
+
+
 def decode_truth(m: Any, ref: tuple[float, float, float] | None) -> GroundTruthRecord | None:
-    """Simulation truth (HIL_STATE_QUATERNION or SIM_STATE) in local NED; None without a reference point."""
+    """Simulation truth (HIL_STATE_QUATERNION, SIM_STATE or ArduPilot's SIMSTATE) in local NED; None without a
+    reference point. SIMSTATE carries no altitude and no velocity: those are NaN (null in the log)."""
     if m.get_type() == "HIL_STATE_QUATERNION":
         lat, lon, alt = m.lat / 1e7, m.lon / 1e7, m.alt / 1e3
         w, x, y, z = m.attitude_quaternion
@@ -242,6 +278,10 @@ def decode_truth(m: Any, ref: tuple[float, float, float] | None) -> GroundTruthR
         pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         vel = [m.vx / 100, m.vy / 100, m.vz / 100]
+    elif m.get_type() == "SIMSTATE":  # lat/lng in degE7, attitude in rad
+        lat, lon, alt = m.lat / 1e7, m.lng / 1e7, math.nan
+        roll, pitch, yaw = m.roll, m.pitch, m.yaw
+        vel = [math.nan] * 3
     else:
         lat, lon, alt = m.lat, m.lon, m.alt
         roll, pitch, yaw = m.roll, m.pitch, m.yaw

@@ -65,8 +65,8 @@ class Waits:
             self.check()
         return False
 
-    async def until(self, cond: Callable[[], bool], timeout: float, what: str, code: int = EXIT_ERROR) -> None:
-        """Wait for ``cond()``; raise Stop(``code``) after ``timeout`` s, or the stop request's Stop."""
+    async def holds(self, cond: Callable[[], bool], timeout: float) -> bool:
+        """Wait up to ``timeout`` s for ``cond()``; True once it holds, False on time-out; a stop request raises."""
         self.check()
         if not cond():
             fut = asyncio.get_running_loop().create_future()
@@ -74,11 +74,21 @@ class Waits:
             self._conditions.append(entry)
             try:
                 if not await self.done(fut, timeout):
-                    raise Stop(code, f"timed out waiting for {what}")
+                    return False
                 fut.result()  # re-raises a condition that failed
             finally:
                 self._conditions.remove(entry)
         self.check()
+        return True
+
+    async def until(self, cond: Callable[[], bool], timeout: float, what: str, code: int = EXIT_ERROR) -> None:
+        """Wait for ``cond()``; raise Stop(``code``) after ``timeout`` s, or the stop request's Stop."""
+        if not await self.holds(cond, timeout):
+            raise Stop(code, f"timed out waiting for {what}")
+
+    async def sleep(self, seconds: float) -> None:
+        """Sleep ``seconds``; a stop request ends it at once with its :class:`Stop`."""
+        await self.done(asyncio.get_running_loop().create_future(), seconds)
 
     async def stopped(self) -> NoReturn:
         """Wait for a stop request and raise its :class:`Stop`."""

@@ -30,6 +30,7 @@ class SitlConfig:
     injection: str = "estimator"
     links: tuple[LinkSpec, ...] = field(default_factory=default_links)
     duration: float | None = None  # stop after this much simulated time
+    boot_delay: float = 0.0  # simulated s without a position estimate; arming refused for twice that (boot.py)
     max_chunk_steps: int = 8
     log: Callable[[str], None] | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing on every link (signing.py)
@@ -44,6 +45,8 @@ class SitlConfig:
             raise ValueError(f"--speed must be a positive number, got {self.speed}")
         if self.lockstep and not 0.001 <= self.lockstep_period <= 1.0:
             raise ValueError(f"--lockstep-period must be in [0.001, 1] s, got {self.lockstep_period}")
+        if not 0.0 <= self.boot_delay <= 600.0:
+            raise ValueError(f"--boot-delay must be in [0, 600] s, got {self.boot_delay}")
         if self.lockstep_timeout < 0:
             raise ValueError(f"--lockstep-timeout must be >= 0, got {self.lockstep_timeout}")
         if self.signing_key is not None and (len(self.signing_key) != 32 or not any(self.signing_key)):

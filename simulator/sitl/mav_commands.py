@@ -16,7 +16,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator.autopilot import Mode
-from simulator.sitl import px4_modes
+from simulator.sitl import boot, px4_modes
 from simulator.sitl.attack_control import describe, failure_supported
 from simulator.sitl.input_limits import MAX_REPOSITION, MAX_SETPOINT_DISTANCE
 from simulator.sitl.messages import MESSAGE_NAMES, MessageBuilders
@@ -110,6 +110,12 @@ class Commands:
     # ------------------------------------------------------------------ flight
     def cmd_arm(self, p, frame) -> int:
         ap = self.sim.autopilot
+        failing = self.state.boot.prearm_failure(self.sim.time) if p[0] == 1 else None
+        if failing is not None:  # still booting: PX4 names the failing check, then denies
+            if self.state.refusals.report_due(f"state/{self.command}"):
+                self.out.statustext(failing, M.MAV_SEVERITY_CRITICAL)
+                self.out.statustext(boot.ARM_DENIED, M.MAV_SEVERITY_CRITICAL)
+            return TEMP_REJECTED
         if p[0] == 1:
             ok, why = ap.arm(self.sim.control_estimate)
         elif p[0] == 0:
@@ -219,7 +225,7 @@ class Commands:
         name = self._message_name(p[0])
         if name is None:
             return UNSUPPORTED
-        if not self.state.streams.allowed(self.link, name):
+        if not self.state.streams.allowed(self.link, name) or name in self.state.boot.withheld(self.sim.time):
             return DENIED
         return ACCEPTED, self._reply(self.builders.builders[name]())
 
@@ -227,6 +233,8 @@ class Commands:
         return ACCEPTED, self._reply(self.builders.autopilot_version())
 
     def cmd_get_home(self, p, frame) -> Result:
+        if "HOME_POSITION" in self.state.boot.withheld(self.sim.time):
+            return DENIED
         return ACCEPTED, self._reply(self.builders.home_position())
 
     def cmd_set_interval(self, p, frame) -> int:

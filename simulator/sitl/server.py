@@ -76,14 +76,16 @@ class SitlServer:
         builders = self.messages.builders
         built: dict[str, tuple[bytes, int]] = {}
         next_due = float("inf")
+        withheld = self.state.boot.withheld(self.sim.time)  # still booting: no position estimate yet
         for i, (link, streams) in enumerate(zip(self.links, self.state.streams.per_link, strict=True)):
             for name, st in streams.items():
                 if st.due <= t:
-                    packed = built.get(name)
-                    if packed is None:
-                        msg = builders[name]()
-                        packed = built[name] = (pack_template(msg), msg.crc_extra)
-                    link.queue_frame(*packed)
+                    if name not in withheld:
+                        packed = built.get(name)
+                        if packed is None:
+                            msg = builders[name]()
+                            packed = built[name] = (pack_template(msg), msg.crc_extra)
+                        link.queue_frame(*packed)
                     st.due += st.interval
                     if st.due < t:  # fell behind (interval shorter than a chunk): do not burst
                         st.due = t + st.interval

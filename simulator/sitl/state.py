@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 from simulator.attacks import AttackSchedule, load_scenario
 from simulator.sitl.attack_control import AttackControl
+from simulator.sitl.boot import Boot
 from simulator.sitl.config import SitlConfig
 from simulator.sitl.geo import GeoOrigin
 from simulator.sitl.params import ParamTable
@@ -30,6 +31,7 @@ class SitlState:
     armed_time: float = 0.0  # simulated s spent armed (battery accounting)
     armed_ground_since: float | None = None  # simulated s since armed on the ground without takeoff
     refusals: Refusals = field(default_factory=Refusals)  # refused input, by kind and link
+    boot: Boot = field(default_factory=Boot)  # the position estimate and the pre-arm checks while booting
 
     def battery_remaining(self) -> int:
         """Percent left."""
@@ -43,4 +45,4 @@ def build_state(cfg: SitlConfig) -> SitlState:
     sim.reset(cfg.seed, schedule=schedule)
     params = ParamTable()
     return SitlState(sim=sim, origin=cfg.home, params=params, attacks=AttackControl(sim, params, cfg.seed),
-                     streams=StreamTable(cfg.links, sim.dt))
+                     streams=StreamTable(cfg.links, sim.dt), boot=Boot(cfg.boot_delay))

@@ -308,7 +308,7 @@ class Outbox:
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO, link: int | None = None) -> None:
         """STATUSTEXT on every link (or only on ``link``, then not logged); longer texts are sent in chunks
-        (MAVLink 2 id/chunk_seq)."""
+        (MAVLink 2 id/chunk_seq, ended by a chunk shorter than the field)."""
         if link is None:
             self.log(text)
         raw = text.encode("ascii", "replace")
@@ -316,6 +316,8 @@ class Outbox:
         chunks = [raw[i:i + n] for i in range(0, len(raw), n)] or [b""]
         msg_id = 0
         if len(chunks) > 1:
+            if len(chunks[-1]) == n:  # the last chunk is the one shorter than the field: an empty one ends it
+                chunks.append(b"")
             self._text_id = self._text_id % 65535 + 1
             msg_id = self._text_id
         for k, c in enumerate(chunks):
