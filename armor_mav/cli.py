@@ -22,7 +22,7 @@ class UserError(Exception):
 # A package a sub-command needs that the core install (pip install armor-mav) leaves out -> what it is, the extra.
 EXTRAS = {"pybullet": ("the simulator", "sim"), "gymnasium": ("the simulator", "sim"), "tqdm": ("the simulator", "sim"),
           "torch": ("torch", "train"), "stable_baselines3": ("the training tools", "train"),
-          "matplotlib": ("matplotlib", "plot")}
+          "matplotlib": ("matplotlib", "plot"), "pyulog": ("pyulog", "logs")}
 COMMAND_EXTRAS = {"train": ("the training tools", "train")}  # whichever of its packages is missing
 
 

@@ -52,9 +52,12 @@ def heading_from_mag(mag_body: tuple[float, float, float], roll: float, pitch: f
 
 def ekf_values(vel_ratio: float, pos_horiz_ratio: float, pos_vert_ratio: float, hagl_ratio: float,
                flags: int) -> tuple[float, ...]:
-    """E_t's ekf values from ESTIMATOR_STATUS fields."""
+    """E_t's ekf values from ESTIMATOR_STATUS fields. A NaN test ratio means the check does not run (PX4 sends
+    NaN for the height-above-ground ratio without a range finder): it reads as 0, a check with nothing to
+    report, so one unused check does not make the whole block invalid."""
     glitch = 1.0 if flags & mavlink.ESTIMATOR_GPS_GLITCH else 0.0
-    return (vel_ratio, pos_horiz_ratio, pos_vert_ratio, hagl_ratio, glitch)
+    ratios = tuple(0.0 if math.isnan(r) else r for r in (vel_ratio, pos_horiz_ratio, pos_vert_ratio, hagl_ratio))
+    return (*ratios, glitch)
 
 
 def _age(steps: int, dt: float, physics_hz: float, hz: float) -> float:

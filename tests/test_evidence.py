@@ -177,3 +177,12 @@ def test_ardupilot_messages_and_stamps_on_another_clock():
     assert e[oc.EVIDENCE_VALID["gps"]] == 1.0 and e[oc.EVIDENCE_AGE["gps"]] < 0.5
     assert e[oc.evidence_index("gps_d")] == pytest.approx(-5.0) and e[oc.evidence_index("gps_ve")] == pytest.approx(1.0)
     assert e[oc.EVIDENCE_VALID["flow"]] == 0.0 and e[oc.EVIDENCE_VALID["baro"]] == 0.0  # not sent: absent
+
+
+def test_a_check_that_does_not_run_leaves_the_ekf_block_valid():
+    """PX4 sends NaN for the height-above-ground test ratio without a range finder."""
+    from armor_mav.evidence import ekf_values
+
+    vals = ekf_values(0.3, 0.5, 0.2, float("nan"), 0)
+    assert vals == (0.3, 0.5, 0.2, 0.0, 0.0)
+    assert ekf_values(float("inf"), 0.5, 0.2, 0.1, 0)[0] == float("inf")  # not finite stays not finite
