@@ -13,8 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from armor_mav.daemon.alerts import UNCERTAINTY, AlertConfig, AttackDetector
+from armor_mav.daemon.controller_adapter import plain_info
 from armor_mav.daemon.records import AlertRecord, GroundTruthRecord, SafetyRecord, StateRecord, TickRecord
 from armor_mav.flightlog import FlightData, mavlink_topic, read_flight
+from armor_mav.observation import ATTACK_CLASSES, CONTROL_HZ
 
 DETECT_SLACK_S = 2.0  # an alert this long after an attack's announced end still counts as detecting it
 PATH_STEP_M = 0.25
@@ -49,6 +52,11 @@ class Flight:
     @property
     def controller(self) -> str | None:
         return self.data.metadata.get("flight", {}).get("controller")
+
+    @property
+    def imported(self) -> dict[str, Any] | None:
+        """The ``import`` metadata of a log made by ``armor-mav import`` (None for a flown log)."""
+        return self.data.metadata.get("import")
 
     def to_boot(self, log_time_ns: float) -> float:
         """Map a wall-clock log time onto the autopilot clock."""
@@ -89,6 +97,8 @@ def load(path: str | Path) -> Flight:
     lps = fd.on(RX_LOCAL)
     clock = (np.array([m.log_time for m in lps], dtype=float),
              np.array([_num(m.data.get("time_boot_ms")) / 1000.0 for m in lps], dtype=float))
+    if not lps and "import" in fd.metadata:  # an imported log is stamped with the autopilot's clock itself
+        clock = (np.array([0.0, 1e18]), np.array([0.0, 1e9]))
     missing = next((i for i, r in enumerate(ticks) if "t_boot" not in r), None)
     if missing is not None:
         raise ValueError(f"{fd.path}: tick record {missing} has no t_boot (autopilot time): "
@@ -146,9 +156,10 @@ def summarize(fl: Flight) -> dict[str, Any]:
         s["goal"] = fl.goal[-1].tolist()
         s["final_error_est_m"] = float(np.linalg.norm(fl.pos[-1] - fl.goal[-1]))
         s["safety_holds"] = int(sum(1 for r in fl.ticks if not r.get("ok", True)))
-        lat = np.array([r.get("latency_us", np.nan) for r in fl.ticks], dtype=float)
-        s["tick_latency_p50_us"] = float(np.nanpercentile(lat, 50))
-        s["tick_latency_p99_us"] = float(np.nanpercentile(lat, 99))
+        lat = np.array([_num(r.get("latency_us")) for r in fl.ticks], dtype=float)
+        known = lat[np.isfinite(lat)]
+        s["tick_latency_p50_us"] = float(np.percentile(known, 50)) if len(known) else float("nan")
+        s["tick_latency_p99_us"] = float(np.percentile(known, 99)) if len(known) else float("nan")
     if len(fl.truth_pos):
         tp = fl.truth_pos[np.all(np.isfinite(fl.truth_pos), axis=1)]
         if len(tp):
@@ -180,6 +191,9 @@ def rerun(fl: Flight, controller: Any) -> dict[str, Any]:
     if not len(fl.t):
         return {"ticks": 0, "exact": False, "max_abs_diff": None}
     actions = np.zeros_like(fl.action)
+    infos: list[dict[str, Any]] = []
+    if fl.imported and hasattr(controller, "set_rate"):  # a controller that integrates over its step (pid-ekf)
+        controller.set_rate(float(fl.imported.get("tick_hz", CONTROL_HZ)))
     controller.reset()
     for i in range(len(fl.t)):
         if fl.reset[i] and i > 0:
@@ -188,21 +202,58 @@ def rerun(fl: Flight, controller: Any) -> dict[str, Any]:
             controller.goal_moved(fl.goal[i - 1] - fl.goal[i])
         evidence = fl.ticks[i].get("evidence") if getattr(controller, "needs_evidence", False) else None
         if evidence is None:
-            a, _ = controller.act(fl.obs[i].astype(np.float32))
+            a, info = controller.act(fl.obs[i].astype(np.float32))
         else:  # a controller that reads E_t gets the logged E_t of the same tick
-            a, _ = controller.act(fl.obs[i].astype(np.float32), evidence=np.asarray(evidence, dtype=np.float32))
+            a, info = controller.act(fl.obs[i].astype(np.float32), evidence=np.asarray(evidence, dtype=np.float32))
         actions[i] = np.asarray(a, dtype=np.float64).reshape(3)
+        infos.append(plain_info(info or {}))
     both = np.isfinite(actions) & np.isfinite(fl.action)
     diff = np.abs(actions - fl.action)[both]
     same_nan = np.array_equal(np.isnan(actions), np.isnan(fl.action))
     return {"ticks": int(len(fl.t)), "exact": bool(same_nan and np.array_equal(actions[both], fl.action[both])),
             "max_abs_diff": float(diff.max()) if diff.size else 0.0,
             "mismatched_ticks": int(np.sum(np.any(np.abs(actions - fl.action) > 0, axis=1) & np.all(both, axis=1))),
-            "actions": actions}
+            "compared": bool(np.any(np.isfinite(fl.action))), "actions": actions,
+            "attack_probs": _info_column(infos, "attack_probs", len(ATTACK_CLASSES)),
+            "sigma": _info_column(infos, "sigma", None), "offset": _info_column(infos, "offset", 3),
+            "recon": _info_column(infos, "recon", None)}
 
 
-def plot(fl: Flight, png: str | Path) -> Path:
-    """Top view (estimated vs true), altitude, attack probabilities and sigma over time."""
+def _info_column(infos: list[dict[str, Any]], key: str, width: int | None) -> np.ndarray | None:
+    """One info key over the ticks as an (n, width) array (NaN where a tick lacks it); None if no tick has it."""
+    rows = [info.get(key) for info in infos]
+    if all(r is None for r in rows):
+        return None
+    width = width or max(len(r) for r in rows if r is not None)
+    return np.array([_arr(r) if r is not None else np.full(width, np.nan) for r in rows]).reshape(len(rows), width)
+
+
+def rerun_alerts(fl: Flight, r: dict[str, Any], cfg: AlertConfig | None = None) -> list[dict[str, Any]]:
+    """The alerts the daemon's :class:`AttackDetector` would have raised from a re-run's attack probabilities and
+    sigma, each with its autopilot time ``t_boot``."""
+    det, out = AttackDetector(cfg or AlertConfig()), []
+    probs, sigma = r.get("attack_probs"), r.get("sigma")
+    for i, t in enumerate(fl.t[:r["ticks"]]):
+        for a in det.update(float(t), None if probs is None else probs[i], None if sigma is None else sigma[i]):
+            out.append({"t_boot": float(t), "t": a.t, "kind": a.kind, "event": a.event, "p": a.p, "text": a.text})
+    return out
+
+
+def false_alert_rate(fl: Flight, alerts_: list[dict[str, Any]]) -> dict[str, Any]:
+    """Alerts raised ("suspected") on a flight taken as clean, per flight hour of ticks; the attack-class alerts and
+    the uncertainty alerts counted apart."""
+    hours = float(fl.t[-1] - fl.t[0]) / 3600.0 if len(fl.t) > 1 else 0.0
+    raised = [a for a in alerts_ if a["event"] == "suspected"]
+    attack = [a for a in raised if a["kind"] != UNCERTAINTY]
+    n_attack, n_sigma = len(attack), len(raised) - len(attack)
+    return {"flight_hours": hours, "attack_alerts": n_attack, "uncertainty_alerts": n_sigma,
+            "attack_alerts_per_hour": n_attack / hours if hours > 0 else None,
+            "uncertainty_alerts_per_hour": n_sigma / hours if hours > 0 else None}
+
+
+def plot(fl: Flight, png: str | Path, title: str | None = None, windows: list[dict] | None = None) -> Path:
+    """Top view (estimated vs true), altitude, attack probabilities and sigma over time; ``windows`` (default:
+    the ones the SITL announced) are shaded."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -223,13 +274,11 @@ def plot(fl: Flight, png: str | Path) -> Path:
     alt.plot(fl.t, -fl.pos[:, 2], label="estimated")
     alt.set(xlabel="t (s)", ylabel="altitude (m)", title="altitude")
     alt.legend()
-    windows = attack_windows(fl)
+    windows = attack_windows(fl) if windows is None else windows
     for a in (alt, probs, sig):
         for w in windows:
             a.axvspan(w["start"], w["end"] if w["end"] is not None else (fl.t[-1] if len(fl.t) else w["start"]),
                       color="red", alpha=0.12)
-    from armor_mav.observation import ATTACK_CLASSES
-
     p = [r.get("attack_probs") for r in fl.ticks]
     if any(v is not None for v in p):
         arr = np.array([_arr(v) if v is not None else np.full(len(ATTACK_CLASSES), np.nan) for v in p])
@@ -248,7 +297,7 @@ def plot(fl: Flight, png: str | Path) -> Path:
     else:
         sig.text(0.5, 0.5, "no latent sigma", ha="center", transform=sig.transAxes)
     sig.set(xlabel="t (s)", ylabel="mean sigma", title="latent sigma")
-    fig.suptitle(f"{fl.data.path.name} ({fl.controller})")
+    fig.suptitle(title or f"{fl.data.path.name} ({fl.controller})")
     fig.tight_layout()
     out = Path(png)
     fig.savefig(out, dpi=90)
@@ -265,8 +314,9 @@ def format_summary(s: dict[str, Any]) -> str:
         g = s["goal"]
         lines.append(f"goal         N {g[0]:.1f} E {g[1]:.1f} D {g[2]:.1f}; final error {s['final_error_est_m']:.2f} m "
                      "(estimate)" + (f", {s['final_error_true_m']:.2f} m (truth)" if "final_error_true_m" in s else ""))
-        lines.append(f"safety holds {s['safety_holds']} ticks; tick latency p50 {s['tick_latency_p50_us']:.0f} us, "
-                     f"p99 {s['tick_latency_p99_us']:.0f} us")
+        if np.isfinite(s["tick_latency_p50_us"]):  # an imported log has no tick latencies
+            lines.append(f"safety holds {s['safety_holds']} ticks; tick latency p50 {s['tick_latency_p50_us']:.0f} "
+                         f"us, p99 {s['tick_latency_p99_us']:.0f} us")
     lines.append(f"attacks      {s['attacks_announced']} announced, {s['attacks_detected']} detected")
     for w in s["attacks"]:
         end = f"{w['end']:.1f}" if w["end"] is not None else "open"

@@ -39,6 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--log-dir", default="logs", help="where flight logs (MCAP) go; '' disables logging")
     p.add_argument("--log-max-mb", type=float, metavar="MB",
                    help="when a log reaches MB megabytes, close it and go on in NAME-part2.mcap, -part3 ...")
+    p.add_argument("--tlog", metavar="FILE", help="also write every MAVLink frame received and sent to FILE, as the "
+                                                  "telemetry log ground stations and MAVProxy read (needs --log-dir)")
     p.add_argument("--exit-at-goal", action="store_true", help="stop (and hand back) once the last goal is reached")
     p.add_argument("--fly-for", type=float, metavar="S", help="stop (and hand back) after S seconds in control")
     p.add_argument("--alert-threshold", type=float, default=0.6,
@@ -128,6 +130,11 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"cannot create --log-dir {log_dir}: {e.strerror or e}") from None
         if not os.access(log_dir, os.W_OK):
             raise ValueError(f"--log-dir {log_dir} is not writable")
+    if args.tlog:
+        if not args.log_dir:
+            raise ValueError("--tlog is written beside the flight log: it needs --log-dir")
+        if Path(args.tlog).exists():
+            raise ValueError(f"--tlog {args.tlog} exists; a telemetry log is never overwritten")
     if args.log_max_mb is not None and not (math.isfinite(args.log_max_mb) and args.log_max_mb > 0):
         raise ValueError(f"--log-max-mb {args.log_max_mb} must be a positive number of megabytes")
     fence = SafetyConfig(fence_radius=args.fence_radius, fence_max_alt=args.fence_alt)
@@ -152,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
                        alerts=AlertConfig(threshold=args.alert_threshold, clear=min(0.4, args.alert_threshold)),
                        discover_timeout_s=args.discover_timeout, ready_timeout_s=args.ready_timeout,
                        log_max_bytes=int(args.log_max_mb * 1e6) if args.log_max_mb else None,
+                       tlog=Path(args.tlog) if args.tlog else None,
                        safety=fence,
                        verbose=not args.quiet)
     if args.realtime:

@@ -24,6 +24,7 @@ class DaemonConfig:
     rate_hz: float = CONTROL_HZ
     log_dir: Path | None = Path("logs")
     log_max_bytes: int | None = None  # start a new log part once the current one is this big; None = no limit
+    tlog: Path | None = None  # also write every MAVLink frame received and sent here (standard tlog format)
     exit_at_goal: bool = False
     fly_for_s: float | None = None  # stop after this long in control (autopilot clock)
     land_at_end: bool = False
@@ -45,4 +46,5 @@ class DaemonConfig:
         d = asdict(self)
         d["url"] = str(self.url)
         d["log_dir"] = str(self.log_dir) if self.log_dir else None
+        d["tlog"] = str(self.tlog) if self.tlog else None
         return d

@@ -5,10 +5,17 @@ Logging never ends a flight: the first OSError (disk full, permission, I/O error
 good, is reported once through ``on_failure``, and is kept in :attr:`FlightRecorder.failure`.
 With ``max_bytes``, a log that reaches that size is closed properly and the flight continues in
 ``NAME-part2.mcap``, ``NAME-part3.mcap`` ... (each part carries the flight's metadata).
+
+With the flight's config naming a ``tlog`` (``connect --tlog FILE``), every MAVLink frame received and sent
+(the guard thread's holds excepted: they are not logged anywhere) also goes to that file in the standard
+telemetry-log format ground stations and MAVProxy read: an 8-byte big-endian UNIX time in microseconds,
+then the raw frame (:class:`TlogWriter`).
 """
 
 from __future__ import annotations
 
+import struct
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -21,8 +28,32 @@ from armor_mav.daemon.tick import Decision, TickOutcome
 from armor_mav.flightlog import LOG_INFO, LOG_WARNING, FlightLog, new_flight_path
 
 MAX_BAD_DATA_LOGGED = 1000
+TLOG_FLUSH_S = 1.0  # the tlog is pushed to the OS this often
 GOAL_POSE_EVERY = 30  # ticks between goal poses
 _LEVEL_ZERO = (0.0, 0.0, 0.0)
+
+
+class TlogWriter:
+    """A MAVLink telemetry log: each frame preceded by its time, 8 bytes big-endian UNIX microseconds."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._f = open(self.path, "xb")  # never overwrite a log
+        self._lock = threading.Lock()
+        self.frames = 0
+
+    def write(self, frame: bytes, t_ns: int) -> None:
+        with self._lock:
+            self._f.write(struct.pack(">Q", t_ns // 1000) + frame)
+            self.frames += 1
+
+    def flush(self) -> None:
+        with self._lock:
+            self._f.flush()
+
+    def close(self) -> None:
+        with self._lock:
+            self._f.close()
 
 
 class FlightRecorder:
@@ -35,10 +66,18 @@ class FlightRecorder:
         self.failure: str | None = None  # why logging stopped, once it has
         self.on_failure: Callable[[], None] | None = None  # called once, when logging stops
         self._metadata: dict[str, Any] = {}
+        self.tlog: TlogWriter | None = None
+        self._tlog_flushed = 0.0
 
     def open(self, log_dir: str | Path, sysid: int, metadata: dict[str, Any]) -> FlightLog | None:
         """Start the flight's log; None (and logging stopped) if it cannot be created."""
         self._metadata = metadata
+        tlog = (metadata.get("config") or {}).get("tlog")
+        if tlog and self.tlog is None:
+            try:
+                self.tlog = TlogWriter(tlog)
+            except OSError as e:
+                self._say(f"tlog not written: {tlog}: {e.strerror or e}")
         try:
             self.log = FlightLog(new_flight_path(log_dir, sysid), metadata)
         except OSError as e:
@@ -74,7 +113,24 @@ class FlightRecorder:
         self.paths.append(nxt)
         self._say(f"log reached {size / 1e6:.1f} MB: continuing in {nxt}")
 
+    def _tlog(self, msg: Any, t_ns: int) -> None:
+        """One frame to the tlog; an OSError stops the tlog (not the flight log)."""
+        buf = msg.get_msgbuf() if self.tlog is not None and hasattr(msg, "get_msgbuf") else None
+        if not buf:
+            return
+        try:
+            self.tlog.write(bytes(buf), t_ns)
+        except (OSError, ValueError) as e:
+            self._say(f"tlog stopped: {self.tlog.path}: {e}")
+            self.tlog = None
+
     def maybe_flush(self) -> None:
+        if self.tlog is not None and time.monotonic() - self._tlog_flushed >= TLOG_FLUSH_S:
+            self._tlog_flushed = time.monotonic()
+            try:
+                self.tlog.flush()
+            except (OSError, ValueError):
+                pass
         if self.log:
             try:
                 self.log.maybe_flush()
@@ -91,6 +147,7 @@ class FlightRecorder:
                 self._fail(e)
 
     def sent(self, msg: Any) -> None:
+        self._tlog(msg, time.time_ns())
         if self.log:
             try:
                 self.log.mavlink("tx", msg)
@@ -107,9 +164,13 @@ class FlightRecorder:
 
     def received(self, msgs: list[Any]) -> None:
         """Log received messages, each stamped with the time its bytes were read, not the time it is logged."""
+        wall, perf = time.time_ns(), time.perf_counter()
+        if self.tlog is not None:
+            for m in msgs:
+                if m.get_type() != "BAD_DATA":
+                    self._tlog(m, wall - int((perf - getattr(m, "_armor_rx", perf)) * 1e9))
         if not self.log:
             return
-        wall, perf = time.time_ns(), time.perf_counter()
         for m in msgs:
             if m.get_type() != "BAD_DATA" and self.log:
                 try:
@@ -170,6 +231,12 @@ class FlightRecorder:
             self._fail(e)
 
     def close(self, result: dict[str, Any]) -> None:
+        if self.tlog is not None:
+            try:
+                self.tlog.close()
+            except OSError as e:
+                self._say(f"tlog not closed cleanly: {e}")
+            self.tlog = None
         if self.log:
             try:
                 self.log.metadata("result", result)
