@@ -4,6 +4,12 @@ Received bytes are parsed by pymavlink with robust parsing, so garbage becomes B
 instead of an exception; on a UDP server link only peers that sent a valid MAVLink
 packet are answered, so a stray sender cannot pull our setpoints towards itself.
 
+Under a flood the receive path stays bounded (:meth:`MavlinkConnection.messages`): at most
+``MAX_DATAGRAMS_PER_READ`` datagrams per call, the autopilot's own datagrams parsed first, and what
+strangers send parsed only within a token bucket (``STRANGER_PARSE_RATE``); the rest is dropped
+unparsed and counted in ``strangers_dropped``. A UDP datagram holds whole frames, so a frame cut
+short at its end is dropped with it (``bad_packets``) instead of swallowing the next datagram's bytes.
+
 MAVLink 2 signing (``LinkUrl.signing``) is pymavlink's: everything we send is signed, and with
 ``require_signed`` a frame without a valid signature (none, wrong, or a replay) comes back as a
 BAD_DATA, counted in ``bad_packets`` and ``signing_rejected``, never as telemetry.
@@ -27,6 +33,10 @@ from pymavlink.dialects.v20 import common as mavlink
 COMP_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 AUTOPILOT_COMP_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
 MAX_DATAGRAM = 4096  # bytes; PX4 packs frames into datagrams of about 1.4 kB, MAVSDK reads 2 kB
+MAX_DATAGRAMS_PER_READ = 64  # per readable callback; the event loop runs its timers between batches
+STRANGER_PARSE_RATE = 200.0  # datagrams/s from addresses other than the autopilot's that are parsed at all
+STRANGER_PARSE_BURST = 50.0
+RECEIVE_BUFFER = 1 << 20  # bytes asked of the kernel for a UDP socket (it caps this at rmem_max)
 
 _HOSTPORT = re.compile(r"^(?P<host>[A-Za-z0-9.\-]+):(?P<port>\d{1,5})$")
 SIGNING_LINK_ID = 0  # the signing link id of what we send
@@ -142,15 +152,27 @@ class MavlinkConnection:
         if self._udp_server:
             self.conn.clients.clear()
         self._set_nonblocking()
+        port = getattr(self.conn, "port", None)
+        self._datagrams = isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM
         self.bytes_in = 0
         self.bad_packets = 0
         self.signing_rejected = 0  # of bad_packets: refused for a missing, wrong or replayed signature
         self.eof = False  # a TCP peer closed the connection
+        self.autopilot_addr: Any = None  # once known (UDP server links): its datagrams are parsed first
+        self.stranger_datagrams = 0  # datagrams from any other address once the autopilot is known
+        self.strangers_dropped = 0  # of those: dropped unparsed, over STRANGER_PARSE_RATE
+        self._stranger_tokens = STRANGER_PARSE_BURST
+        self._stranger_at = time.monotonic()
 
     def _set_nonblocking(self) -> None:
         port = getattr(self.conn, "port", None)
         if isinstance(port, socket.socket):
             port.setblocking(False)
+            if port.type == socket.SOCK_DGRAM:
+                try:
+                    port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
+                except OSError:
+                    pass
 
     def fileno(self) -> int | None:
         try:
@@ -162,40 +184,82 @@ class MavlinkConnection:
         """Adopt the autopilot's system id for everything we send from now on."""
         self.mav.srcSystem = sysid
 
-    def messages(self, max_packets: int = 256) -> Iterator[Any]:
-        """Messages (and BAD_DATA objects) as they are parsed, one datagram / read at a time.
+    def trust(self, addr: Any) -> None:
+        """The autopilot's address (UDP server links): its datagrams go first, strangers' are rationed."""
+        self.autopilot_addr = addr
 
-        Each carries the sender address as ``_armor_addr`` (UDP server links) and the
-        ``time.perf_counter()`` at which its bytes were read as ``_armor_rx``. A datagram holding
-        several frames yields each as soon as it is parsed, so a tick never waits for the rest.
+    def messages(self, max_packets: int = MAX_DATAGRAMS_PER_READ) -> Iterator[Any]:
+        """Messages (and BAD_DATA objects) of at most ``max_packets`` datagrams / reads waiting now.
+
+        The waiting datagrams are read first, then parsed the autopilot's first (in their order);
+        strangers' within the parse budget. Each message carries the sender address as ``_armor_addr``
+        (UDP server links) and the ``time.perf_counter()`` at which its bytes were read as ``_armor_rx``;
+        each is yielded as soon as it is parsed, so a tick never waits for the rest.
         """
+        batch: list[tuple[bytes, Any, float]] = []
         for _ in range(max_packets):
             data, addr = self._recv()
             if not data:
-                return
-            rx = time.perf_counter()
+                break
+            batch.append((data, addr, time.perf_counter()))
+        home = self.autopilot_addr
+        if home is not None and len(batch) > 1:
+            batch.sort(key=lambda b: b[1] != home)  # stable: the autopilot's order is kept
+        for data, addr, rx in batch:
             self.bytes_in += len(data)
-            if len(data) > MAX_DATAGRAM:  # no MAVLink sender packs this much; parsing it would stall the loop
+            if home is not None and addr != home:
+                self.stranger_datagrams += 1
+                if not self._stranger_allowed():
+                    self.strangers_dropped += 1
+                    continue
+            yield from self._parse(data, addr, rx)
+
+    def _stranger_allowed(self) -> bool:
+        now = time.monotonic()
+        self._stranger_tokens = min(STRANGER_PARSE_BURST,
+                                    self._stranger_tokens + (now - self._stranger_at) * STRANGER_PARSE_RATE)
+        self._stranger_at = now
+        if self._stranger_tokens < 1.0:
+            return False
+        self._stranger_tokens -= 1.0
+        return True
+
+    def _parse(self, data: bytes, addr: Any, rx: float) -> Iterator[Any]:
+        if len(data) > MAX_DATAGRAM:  # no MAVLink sender packs this much; parsing it would stall the loop
+            self.bad_packets += 1
+            yield _BadData(bytes(data[:64]), f"oversized datagram ({len(data)} bytes) dropped")
+            return
+        chunk: bytes | list = data
+        while True:
+            try:
+                m = self.mav.parse_char(chunk)
+            except Exception as e:  # pymavlink can still raise on odd input; never let it escape
                 self.bad_packets += 1
-                yield _BadData(bytes(data[:64]), f"oversized datagram ({len(data)} bytes) dropped")
-                continue
-            chunk: bytes | list = data
-            while True:
-                try:
-                    m = self.mav.parse_char(chunk)
-                except Exception as e:  # pymavlink can still raise on odd input; never let it escape
-                    self.bad_packets += 1
-                    yield _BadData(bytes(data), f"parser error: {e}")
-                    break
-                if m is None:
-                    break
-                chunk = b""
-                if m.get_type() == "BAD_DATA":
-                    self.bad_packets += 1
-                    if getattr(m, "reason", None) == _SIGNATURE_ERROR:
-                        self.signing_rejected += 1
-                m._armor_addr, m._armor_rx = addr, rx
-                yield m
+                self._reset_parser()
+                yield _BadData(bytes(data), f"parser error: {e}")
+                return
+            if m is None:
+                break
+            chunk = b""
+            if m.get_type() == "BAD_DATA":
+                self.bad_packets += 1
+                if getattr(m, "reason", None) == _SIGNATURE_ERROR:
+                    self.signing_rejected += 1
+            m._armor_addr, m._armor_rx = addr, rx
+            yield m
+        mav = self.mav
+        if self._datagrams and mav.buf_len() > 0:  # a frame cut short: it must not eat the next datagram
+            rest = bytes(mav.buf[mav.buf_index:])
+            self._reset_parser()
+            self.bad_packets += 1
+            bad = _BadData(rest[:64], f"truncated frame ({len(rest)} bytes) dropped")
+            bad._armor_addr, bad._armor_rx = addr, rx
+            yield bad
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf, mav.buf_index = bytearray(), 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     def add_peer(self, msg: Any) -> None:
         """Answer the sender of ``msg`` from now on (UDP server links only; call for the autopilot)."""

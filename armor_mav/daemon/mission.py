@@ -71,6 +71,9 @@ class Mission:
         self.requested_mode = ""
         self.offboard_engaged = False  # from then on, hand back on exit
         self.offboard_confirmed = False
+        self.requested_shown = False  # a heartbeat showed the requested mode (believed or not): never ask again
+        self.offboard_shown = False  # a heartbeat showed OFFBOARD after we asked for it
+        self._away_run = 0  # heartbeats in a row since then that show another mode
         self._mode_seen: asyncio.Future | None = None
         self._acks: dict[int, asyncio.Future] = {}
 
@@ -78,17 +81,29 @@ class Mission:
     def on_heartbeat(self) -> None:
         """After each heartbeat: confirm a requested mode; yield when someone else changed it."""
         st = self.state
+        if self.requested_mode and st.shown_mode == self.requested_mode:
+            self.requested_shown = True
         if self._mode_seen is not None and not self._mode_seen.done() and st.mode == self.requested_mode:
             self._mode_seen.set_result(True)
         offboard = generic_mode(st.kind, "offboard")
+        if self.offboard_engaged and self.requested_mode == offboard and st.shown_mode == offboard:
+            self.offboard_shown = True
+        if self.offboard_shown:
+            self._away_run = 0 if st.shown_mode == offboard else self._away_run + 1
         if self.offboard_engaged and st.mode == offboard and self.requested_mode == offboard:
             self.offboard_confirmed = True
         released = self.host.phase in (ph.HANDBACK, ph.DONE, ph.YIELDED)
-        if self.offboard_confirmed and not released and st.mode != offboard:
-            # someone else (pilot, GCS, the autopilot's failsafe) took over: stop commanding now
-            self.host.set_phase(ph.YIELDED, f"mode changed to {st.mode}")
-            self.tx.statustext(f"ARMOR: yielding, mode is {st.mode}", "warning")
-            self.waits.request_stop(ph.EXIT_YIELDED, f"yielded to the pilot (mode {st.mode})")
+        # once OFFBOARD was shown (even before it was believed), another mode held as long as a change must be
+        # is someone else's (pilot, GCS, the autopilot's failsafe)
+        away = self._away_run >= st.mode_heartbeats and st.shown_mode != offboard
+        if (self.offboard_confirmed and st.mode != offboard or away) and not released:
+            self.yield_to(st.shown_mode if away else st.mode)
+
+    def yield_to(self, mode: str) -> None:
+        """Someone else took over: stop commanding now."""
+        self.host.set_phase(ph.YIELDED, f"mode changed to {mode}")
+        self.tx.statustext(f"ARMOR: yielding, mode is {mode}", "warning")
+        self.waits.request_stop(ph.EXIT_YIELDED, f"yielded to the pilot (mode {mode})")
 
     def on_ack(self, m: Any) -> None:
         if m.target_system in (0, self.tx.mav.srcSystem) and m.target_component in (0, COMP_ID):
@@ -120,18 +135,21 @@ class Mission:
         name = generic_mode(self.state.kind, what)
         # once a heartbeat has shown the mode we never ask again: if it changes after that,
         # someone else changed it, and we do not fight them
-        self.requested_mode = name
+        # (a heartbeat that shows it is enough to stop asking: believing it takes two, see VehicleState)
+        self.requested_mode, self.requested_shown = name, False
         seen = self._mode_seen = asyncio.get_running_loop().create_future()
         if self.state.mode == name:
             seen.set_result(True)
         end = time.monotonic() + confirm_s
-        while time.monotonic() < end and not seen.done():
+        while time.monotonic() < end and not seen.done() and not self.requested_shown:
             res = await self.command(mavlink.MAV_CMD_DO_SET_MODE, *set_mode_params(self.state.kind, name),
                                      check_stop=check_stop)
             if res == mavlink.MAV_RESULT_ACCEPTED:
                 await self.waits.done(seen, ACK_WAIT_S, interruptible=check_stop)
             elif res is not None and not seen.done():
                 await asyncio.sleep(REFUSED_PAUSE_S)
+        if not seen.done() and self.requested_shown:
+            await self.waits.done(seen, max(0.0, end - time.monotonic()), interruptible=check_stop)
         if check_stop:
             self.waits.check()
         return seen.done()
@@ -173,6 +191,9 @@ class Mission:
         self.offboard_engaged = True
         self.tick.request_reset()
         if not await self.set_mode("offboard", cfg.mode_timeout_s):
+            if self.offboard_shown:  # it entered, and someone else took it over at once
+                self.yield_to(st.shown_mode)
+                self.waits.check()
             raise Stop(ph.EXIT_ERROR, f"the autopilot did not enter {generic_mode(st.kind, 'offboard')}")
         self.host.set_phase(ph.ACTIVE, f"{st.mode} confirmed by heartbeat, controller {cfg.controller}")
         self.tx.statustext(f"ARMOR: {cfg.controller} in control")
@@ -282,7 +303,9 @@ class Mission:
         if not self.offboard_engaged or self.host.phase == ph.YIELDED or \
                 st.heartbeat_age() > self.cfg.heartbeat_timeout_s:
             return
-        if self.offboard_confirmed and st.mode != generic_mode(st.kind, "offboard"):
+        shown = self.offboard_confirmed or self.offboard_shown
+        offboard = generic_mode(st.kind, "offboard")
+        if shown and st.mode != offboard and st.shown_mode != offboard:
             return  # someone else already has it
         choices = ("land",) if self.cfg.land_at_end else ("hold", "brake") if st.kind == ARDUPILOT else ("hold",)
         self.host.set_phase(ph.HANDBACK, f"to {generic_mode(st.kind, choices[0])}")

@@ -46,7 +46,7 @@ from armor_mav.daemon.records import StateRecord
 from armor_mav.daemon.sender import Sender
 from armor_mav.daemon.tick import ControlTick, TickTrigger
 from armor_mav.daemon.timesync import TimeSync
-from armor_mav.daemon.vehicle_state import TRUTH_MESSAGES, VehicleState, decode_truth
+from armor_mav.daemon.vehicle_state import MODE_HEARTBEATS, TRUTH_MESSAGES, VehicleState, decode_truth
 from armor_mav.daemon.waiting import Waits
 from armor_mav.flightlog import FlightLog
 
@@ -61,7 +61,7 @@ class Daemon:
         self.t0 = time.monotonic()
         self.phase = DISCOVER
         self.link = MavlinkConnection(cfg.url)
-        self.state = VehicleState()
+        self.state = VehicleState(mode_heartbeats=MODE_HEARTBEATS)
         self.recorder = FlightRecorder(self.say, cfg.log_max_bytes)
         self.tx = Sender(self.link, lambda: self.state.sysid or 1, self.say, self.recorder)
         self.recorder.on_failure = lambda: self.tx.statustext(LOGGING_STOPPED, "warning")
@@ -121,7 +121,7 @@ class Daemon:
     # ================================================================ receive
     def _on_readable(self) -> None:
         msgs: list[Any] = []
-        it = self.link.messages(256)
+        it = self.link.messages()  # bounded: the loop runs its timers before the next batch
         while True:  # each message is handled as soon as it is parsed: a tick never waits behind a batch
             try:
                 m = next(it, None)
@@ -162,6 +162,7 @@ class Daemon:
         st = self.state
         self.link.set_sysid(st.sysid)
         self.link.add_peer(hb)
+        self.link.trust(st.peer)
         self.say(f"autopilot found: system {st.sysid}, {st.kind}")
         if self.cfg.log_dir is not None:
             meta = {"armor_mav_version": __version__, "autopilot": st.kind, "sysid": st.sysid,
@@ -239,8 +240,8 @@ class Daemon:
         now = time.monotonic()
         if now - self._last_status >= self.cfg.status_every_s:
             self._last_status = now
-            lat = self.tick.latencies_us
-            p50 = float(np.median(lat[-300:])) if lat else 0.0
+            lat = self.tick.latency.recent()[-300:]
+            p50 = float(np.median(lat)) if lat else 0.0
             pos = d.pos
             self.say(f"t={d.t_s:6.1f}s pos N{pos[0]:6.1f} E{pos[1]:6.1f} D{pos[2]:6.1f} to goal {out.distance:5.1f} m, "
                      f"tick p50 {p50:.0f} us, mode {self.state.mode}")
@@ -317,15 +318,16 @@ class Daemon:
         return code
 
     def _close(self, code: int, reason: str) -> None:
-        lat = np.asarray(self.latencies_us) if self.latencies_us else np.zeros(1)
+        lat = self.tick.latency
         self.summary = {"exit_code": code, "reason": reason, "ticks": self.ticks,
-                        "latency_p50_us": float(np.percentile(lat, 50)),
-                        "latency_p99_us": float(np.percentile(lat, 99)),
+                        "latency_p50_us": lat.percentile(50), "latency_p99_us": lat.percentile(99),
                         "alerts": [a.text for a in self.tick.alerts], "safety_holds": self.tick.safety.holds,
                         "guard_holds": self.guard.holds, "telemetry_holds": self.guard.telemetry_holds,
                         "bad_packets": self.link.bad_packets, "signing_rejected": self.link.signing_rejected,
                         "wrong_sender": self.state.wrong_sender, "clock_refused": self.state.clock_refused,
-                        "clock_restarts": self.state.clock_restarts,
+                        "clock_restarts": self.state.clock_restarts, "modes_unconfirmed": self.state.modes_unconfirmed,
+                        "stranger_datagrams": self.link.stranger_datagrams,
+                        "strangers_dropped": self.link.strangers_dropped,
                         "log": str(self.recorder.paths[0]) if self.recorder.paths else None}
         if len(self.recorder.paths) > 1:
             self.summary["log_parts"] = [str(p) for p in self.recorder.paths]

@@ -4,7 +4,8 @@ A tick is split where the setpoint leaves, so nothing but the controller stands 
 telemetry and the setpoint: :meth:`ControlTick.decide` builds O_t, runs the controller and the
 safety layer and returns the setpoint to send; the caller sends it; :meth:`ControlTick.conclude`
 then does the bookkeeping (alerts, waypoints, the tick record) and returns what to report, log and
-whether to stop. :class:`TickTrigger` says when a tick is due.
+whether to stop. :class:`TickTrigger` says when a tick is due. Per-tick timings are kept in
+:class:`TickStats`, whose memory does not grow with the flight.
 
 E_t (the sensor evidence) comes from an ``evidence(t_s)`` callable: before the controller for one that
 reads it (``needs_evidence``), otherwise after the setpoint is out, for the tick record only.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,6 +33,55 @@ from armor_mav.observation import OBS_DIM, observation_from_mavlink, setpoint_fr
 ATTITUDE_SLACK_MS = 2  # an ATTITUDE this much older than the LOCAL_POSITION_NED is of the same instant
 EARLY_MS = 2  # a tick due this much later still runs now (the autopilot's ms clock jitters)
 _NO_TICK: tuple = ()
+RECENT_TICKS = 8192  # per-tick samples kept exactly (the latest); older ones live on in a histogram
+HIST_BINS_PER_DECADE = 200  # the histogram's resolution: about 1.2 % of the value
+HIST_DECADES = 8  # 1 us .. 100 s
+
+
+class TickStats:
+    """Per-tick samples (us) in bounded memory: the latest ``keep`` exactly, every one in a log histogram.
+
+    Percentiles are exact while the flight has no more than ``keep`` samples (numpy's linear
+    interpolation over them), and read from the histogram (within its bin width) after that.
+    """
+
+    def __init__(self, keep: int = RECENT_TICKS) -> None:
+        self._recent: deque[float] = deque(maxlen=keep)
+        self._hist = np.zeros(HIST_BINS_PER_DECADE * HIST_DECADES + 2, dtype=np.int64)  # + under, over
+        self.count = 0
+        self.total = 0.0
+        self.max = 0.0
+
+    def add(self, value: float) -> None:
+        self._recent.append(value)
+        self.count += 1
+        if math.isfinite(value):
+            self.total += value
+            self.max = max(self.max, value)
+        self._hist[self._bin(value)] += 1
+
+    @staticmethod
+    def _bin(value: float) -> int:
+        if not value >= 1.0:  # below 1 us, or NaN
+            return 0
+        k = int(math.log10(value) * HIST_BINS_PER_DECADE) + 1
+        return min(k, HIST_BINS_PER_DECADE * HIST_DECADES + 1)
+
+    def recent(self) -> list[float]:
+        """The latest samples, oldest first (all of them while there are no more than ``keep``)."""
+        return list(self._recent)
+
+    def percentile(self, q: float) -> float:
+        """The ``q``-th percentile (0..100) of every sample so far; 0.0 when there is none."""
+        if self.count == 0:
+            return 0.0
+        if self.count <= len(self._recent):
+            return float(np.percentile(np.asarray(self._recent), q))
+        rank = q / 100.0 * (self.count - 1)
+        k = int(np.searchsorted(np.cumsum(self._hist), rank, side="right"))
+        if k == 0:
+            return 1.0
+        return float(10 ** (min(k, HIST_BINS_PER_DECADE * HIST_DECADES) / HIST_BINS_PER_DECADE))  # the bin's top
 
 
 class TickTrigger:
@@ -113,14 +164,24 @@ class ControlTick:
         self.detector = AttackDetector(cfg.alerts)
         self.wp = 0
         self.ticks = 0
-        self.latencies_us: list[float] = []
-        self.compute_us: list[float] = []
+        self.latency = TickStats()  # telemetry read -> setpoint sent (us)
+        self.compute = TickStats()  # the controller alone (us)
         self.alerts: list[Alert] = []
         self.mission_done = False
         self._reset_pending = False
         self._last_reason = ""
         self._settle_since: float | None = None
         self._active_since: float | None = None
+
+    @property
+    def latencies_us(self) -> list[float]:
+        """The latest tick latencies (us), at most ``RECENT_TICKS``; :attr:`latency` has the whole flight."""
+        return self.latency.recent()
+
+    @property
+    def compute_us(self) -> list[float]:
+        """The latest controller compute times (us), at most ``RECENT_TICKS``."""
+        return self.compute.recent()
 
     @property
     def goal(self) -> np.ndarray:
@@ -170,8 +231,8 @@ class ControlTick:
     def conclude(self, d: Decision, latency_us: float) -> TickOutcome:
         """After the setpoint went out: alerts, the tick record, waypoint progress, stop conditions."""
         self.ticks += 1
-        self.latencies_us.append(latency_us)
-        self.compute_us.append(d.compute_s * 1e6)
+        self.latency.add(latency_us)
+        self.compute.add(d.compute_s * 1e6)
         v = d.verdict
         texts: list[tuple[str, str]] = []
         records: list[Record] = []

@@ -1,4 +1,10 @@
-"""What the daemon knows about the vehicle, updated from the autopilot's messages by :meth:`VehicleState.update`."""
+"""What the daemon knows about the vehicle, updated from the autopilot's messages by :meth:`VehicleState.update`.
+
+A flight-mode change is believed only once ``mode_heartbeats`` heartbeats in a row show it (the
+daemon asks for ``MODE_HEARTBEATS``; the first heartbeat's mode is taken as it is): one odd heartbeat
+can then neither make the daemon yield nor confirm a mode it asked for. Autopilots send a heartbeat
+at once on a mode change and then at 1 Hz, so a change is believed up to a heartbeat period after it.
+"""
 
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ EVIDENCE_MESSAGES = ("OPTICAL_FLOW_RAD", "HIGHRES_IMU", "SCALED_IMU", "GPS_RAW_I
 HIGHRES_MAG = mavlink.HIGHRES_IMU_UPDATED_XMAG | mavlink.HIGHRES_IMU_UPDATED_YMAG | mavlink.HIGHRES_IMU_UPDATED_ZMAG
 STATUSTEXT_LEN = 50  # chars in one STATUSTEXT
 MAX_OPEN_TEXTS = 8  # chunked texts kept while waiting for their last chunk
+MODE_HEARTBEATS = 2  # heartbeats in a row that must show a new flight mode before the daemon believes it
 MAX_STAMP_AGE_S = 60.0  # a sensor stamp further from the tick than this is on another clock: use arrival times
 
 
@@ -69,9 +76,14 @@ class ClockGate:
 class VehicleState:
     sysid: int | None = None
     kind: str | None = None  # px4 / ardupilot
-    mode: str = ""
-    mode_before: str = ""  # the mode before the last heartbeat
-    custom_mode: int = 0
+    mode: str = ""  # the flight mode believed: shown by two heartbeats in a row
+    mode_before: str = ""  # the mode believed before the last heartbeat
+    custom_mode: int = 0  # of ``mode``
+    mode_heartbeats: int = 1  # heartbeats in a row that must show a new mode (1: the first is believed)
+    mode_pending: str = ""  # a new mode the last heartbeats showed, not believed yet
+    mode_pending_run: int = 0  # how many heartbeats in a row showed it
+    modes_unconfirmed: int = 0  # heartbeats whose mode was not (yet) believed
+    shown_mode: str = ""  # the mode the last heartbeat showed, believed or not
     armed: bool = False
     last_heartbeat: float = 0.0  # monotonic s
     landed_state: int = mavlink.MAV_LANDED_STATE_UNDEFINED
@@ -231,8 +243,15 @@ class VehicleState:
 
     def _heartbeat(self, hb: Any) -> None:
         self.mode_before = self.mode
-        self.custom_mode = int(hb.custom_mode)
-        self.mode = mode_name(self.kind or PX4, self.custom_mode)
+        custom = int(hb.custom_mode)
+        name = mode_name(self.kind or PX4, custom)
+        self.shown_mode = name
+        run = self.mode_pending_run + 1 if name == self.mode_pending else 1
+        if not self.heartbeats or name == self.mode or run >= self.mode_heartbeats:
+            self.mode, self.custom_mode, self.mode_pending, self.mode_pending_run = name, custom, "", 0
+        else:
+            self.mode_pending, self.mode_pending_run = name, run
+            self.modes_unconfirmed += 1
         self.armed = bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
         self.last_heartbeat = time.monotonic()
         self.heartbeats += 1
