@@ -230,3 +230,11 @@ def test_rate_is_refused_where_the_controller_cannot_step_at_it(args, message, c
     assert main(["connect", *args, "--goal", "10,0,5"]) == 2
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert len(err) == 1 and message in err[0], err
+
+
+def test_hold_never_falls_back_to_the_origin_once_a_position_was_seen():
+    """Telemetry that turns non-finite before any setpoint was accepted: hold where the vehicle last was."""
+    s = SafetyLayer()
+    assert np.allclose(s.hold(np.array([5.0, -3.0, -8.0])), [5.0, -3.0, -8.0])
+    assert np.allclose(s.hold(np.array([np.nan, 0.0, -8.0])), [5.0, -3.0, -8.0])
+    assert np.allclose(s.hold(None), [5.0, -3.0, -8.0])

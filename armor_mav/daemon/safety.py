@@ -40,6 +40,7 @@ class SafetyLayer:
     last_sent: np.ndarray | None = None
     hold_point: np.ndarray | None = None
     _jump_since: float | None = None
+    _last_position: np.ndarray | None = None  # the last finite position hold() was given
     holds: int = 0
 
     def reset(self, position: np.ndarray) -> None:
@@ -53,11 +54,15 @@ class SafetyLayer:
                 and self.cfg.fence_min_alt <= alt <= self.cfg.fence_max_alt)
 
     def hold(self, position: np.ndarray | None = None) -> np.ndarray:
-        """The hold setpoint: last accepted setpoint, else ``position``."""
+        """The hold setpoint: last accepted setpoint, else ``position``, else the last finite position
+        seen here (telemetry may turn non-finite), else the origin (nothing finite was ever seen)."""
         if self.hold_point is not None and np.all(np.isfinite(self.hold_point)):
             return self.hold_point.copy()
         if position is not None and np.all(np.isfinite(position)):
-            return np.asarray(position, dtype=float).copy()
+            self._last_position = np.asarray(position, dtype=float).copy()
+            return self._last_position.copy()
+        if self._last_position is not None:
+            return self._last_position.copy()
         return np.zeros(3)
 
     def check(self, setpoint: np.ndarray, obs: np.ndarray, position: np.ndarray, telemetry_age_s: float,
