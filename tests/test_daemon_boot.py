@@ -10,6 +10,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink
+from test_daemon_mission import Host  # the mission's host: phases and console lines
 
 from armor_mav.controllers import load_controller
 from armor_mav.daemon import mission as mission_mod
@@ -145,18 +146,6 @@ class Tx:
 
     def commands(self, cmd: int) -> list:
         return [m for m in self.sent if m.get_type() == "COMMAND_LONG" and m.command == cmd]
-
-
-class Host:
-    def __init__(self) -> None:
-        self.phase, self.phases, self.said = "setup", [], []
-
-    def set_phase(self, phase: str, reason: str = "") -> None:
-        self.phase = phase
-        self.phases.append(phase)
-
-    def say(self, text: str) -> None:
-        self.said.append(text)
 
 
 @pytest.fixture
