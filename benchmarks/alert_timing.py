@@ -35,6 +35,7 @@ ERROR_M, WITHIN_S = 3.0, 5.0
 def fly(ctl, env, seed: int, schedule: AttackSchedule, stop_at_attack_end: bool) -> dict:
     """One mission: alert times, the time the estimate error first passes ERROR_M, success."""
     env.unwrapped.forced_schedule = schedule
+    env.unwrapped.with_evidence = bool(getattr(ctl, "needs_evidence", False))
     obs, info = env.reset(seed=seed)
     ctl.reset()
     sim, det = env.unwrapped.sim, AttackDetector()

@@ -47,6 +47,7 @@ def _in_process(c, schedule):
     from armor_mav.controllers import load_controller
 
     ctl = load_controller("pid-ekf")
+    env.unwrapped.with_evidence = True
     env.reset(seed=c.seed)
     env.unwrapped.forced_schedule = schedule
     obs, info = env.reset(seed=c.seed)

@@ -82,13 +82,15 @@ class GoalReachEnv(gym.Env):
                  max_attack_s: float | None = None, goal_distance: tuple[float, float] = (5.0, 20.0),
                  reward: RewardConfig | None = None, bounds: Bounds | None = None,
                  families: tuple[str, ...] | None = None, p_no_attack: float | None = None,
-                 setpoint_base: str = "telemetry") -> None:
+                 setpoint_base: str = "telemetry", evidence: bool = False) -> None:
         if setpoint_base not in ("telemetry", "control"):
             raise ValueError(f"setpoint_base must be 'telemetry' or 'control', got {setpoint_base!r}")
         # "telemetry": setpoint = reported (possibly spoofed) estimate + offset, as a companion computer does;
         # "control": offset from the estimate the autopilot flies on, as in gym-pybullet-drones' PID action
         # (differs only with injection="observation", the paper's setting).
         self.setpoint_base = setpoint_base
+        # E_t in info["evidence"] (observation contract): built only when asked for, it costs a sixth of a step
+        self.with_evidence = evidence
         self.attack = parse_attack(attack)
         self.families = tuple(families or FAMILIES)
         self.p_no_attack = 1.0 / (len(self.families) + 1) if p_no_attack is None else p_no_attack
@@ -163,10 +165,9 @@ class GoalReachEnv(gym.Env):
     def _info(self, crashed: bool) -> dict:
         st = self.sim.attack_state
         dist = math.dist(self.sim.truth.pos.tolist(), self.goal.tolist())
-        return {
+        info = {
             "true_obs": self.true_obs(),
             "privileged": oc.build_privileged(st),
-            "evidence": evidence_from_simulation(self.sim),  # E_t (observation contract)
             "attack_label": oc.attack_label(st.active),
             "attack_active": st.active,
             "distance": dist,
@@ -174,6 +175,9 @@ class GoalReachEnv(gym.Env):
             "success_5m": dist <= 5.0 and not crashed,
             "success_0p5m": dist <= 0.5 and not crashed,
         }
+        if self.with_evidence:
+            info["evidence"] = evidence_from_simulation(self.sim)
+        return info
 
     def _crashed(self) -> bool:
         t, b = self.sim.truth, self.bounds

@@ -137,6 +137,7 @@ def fly_env_mission(controller, env, seed: int, schedule: AttackSchedule, until_
     after-attack metrics. ``waypoints`` (NED offsets from the mission's goal, flown in order before it):
     each is switched to when the true position is within 5 m of it, with ``controller.goal_moved``."""
     env.unwrapped.forced_schedule = schedule
+    env.unwrapped.with_evidence = bool(getattr(controller, "needs_evidence", False))  # E_t only for its readers
     obs, info = env.reset(seed=seed)
     controller.reset()
     legs = []
