@@ -82,15 +82,16 @@ class GoalReachEnv(gym.Env):
                  max_attack_s: float | None = None, goal_distance: tuple[float, float] = (5.0, 20.0),
                  reward: RewardConfig | None = None, bounds: Bounds | None = None,
                  families: tuple[str, ...] | None = None, p_no_attack: float | None = None,
-                 setpoint_base: str = "telemetry", evidence: bool = False) -> None:
+                 setpoint_base: str = "telemetry") -> None:
         if setpoint_base not in ("telemetry", "control"):
             raise ValueError(f"setpoint_base must be 'telemetry' or 'control', got {setpoint_base!r}")
         # "telemetry": setpoint = reported (possibly spoofed) estimate + offset, as a companion computer does;
         # "control": offset from the estimate the autopilot flies on, as in gym-pybullet-drones' PID action
         # (differs only with injection="observation", the paper's setting).
         self.setpoint_base = setpoint_base
-        # E_t in info["evidence"] (observation contract): built only when asked for, it costs a sixth of a step
-        self.with_evidence = evidence
+        # E_t in info["evidence"] (observation contract) only when a caller sets this: it costs a sixth of a step,
+        # and only controllers that read E_t need it (evaluation sets it for them)
+        self.with_evidence = False
         self.attack = parse_attack(attack)
         self.families = tuple(families or FAMILIES)
         self.p_no_attack = 1.0 / (len(self.families) + 1) if p_no_attack is None else p_no_attack
