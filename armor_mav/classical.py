@@ -20,12 +20,12 @@ and holds whatever offset it had.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from armor_mav import observation as oc
+from armor_mav.evidence import flow_velocity_ned
 
 _FLOW_VX, _FLOW_VY = oc.evidence_index("flow_vx"), oc.evidence_index("flow_vy")
 _FLOW_OK = oc.EVIDENCE_VALID["flow"]
@@ -42,20 +42,6 @@ class SpoofDetectorConfig:
     anchor_s: float = 20.0  # time constant of the anchor while nothing is suspected
     clear_m: float = 0.5  # the alarm clears once the offset stays under this...
     clear_s: float = 3.0  # ...for this long, with the CUSUM at zero
-
-
-def flow_velocity_ned(flow_xy: tuple[float, float], euler: tuple[float, float, float], vz_ned: float) -> np.ndarray:
-    """Horizontal NED velocity (m/s) from the body-frame flow velocity, the attitude and the vertical velocity."""
-    roll, pitch, yaw = euler
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
-    # rows of body->NED (ZYX Euler)
-    r0 = (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr)
-    r1 = (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr)
-    r2 = (-sp, cp * sr, cp * cr)
-    fx, fy = flow_xy
-    bz = (vz_ned - r2[0] * fx - r2[1] * fy) / r2[2] if abs(r2[2]) > 0.1 else 0.0
-    return np.array([r0[0] * fx + r0[1] * fy + r0[2] * bz, r1[0] * fx + r1[1] * fy + r1[2] * bz])
 
 
 class SpoofDetector:

@@ -32,6 +32,7 @@ import numpy as np
 from armor_mav import inference, weight_files
 from armor_mav import observation as oc
 from armor_mav.classical import SpoofDetector, SpoofDetectorConfig
+from armor_mav.evidence import evidence_features
 from armor_mav.inference import NumpyPolicy, NumpyStudent, NumpyTeacherEncoder
 from armor_mav.registry import NAMES
 
@@ -245,6 +246,7 @@ class ArmorController(Controller):
         self.student, self.policy = student, policy
         self._student = student if isinstance(student, NumpyStudent) else NumpyStudent(student)
         self._policy = policy if isinstance(policy, NumpyPolicy) else NumpyPolicy(policy)
+        self.needs_evidence = self._student.evidence  # a student trained on E_t reads it
         self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
 
     def reset(self) -> None:
@@ -256,7 +258,11 @@ class ArmorController(Controller):
             self._student.prev[oc.OBS_POS] += np.asarray(shift_ned, np.float32)
 
     def _act(self, obs, privileged):
-        out = self._student.step(obs, self.last_action)
+        return self._act_evidence(obs, None)
+
+    def _act_evidence(self, obs, evidence):
+        feats = evidence_features(obs, evidence) if self.needs_evidence else None
+        out = self._student.step(obs, self.last_action, feats)
         a = self._policy(out["features"])
         self.last_action = np.clip(a, -1.0, 1.0).astype(np.float32)
         probs = 1.0 / (1.0 + np.exp(-out["attack"].astype(np.float64)))

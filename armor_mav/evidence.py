@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from armor_mav import observation as oc
 from armor_mav.observation import build_evidence
 
 COURSE_UNKNOWN = 65535  # GPS_RAW_INT.cog when the receiver reports no course
@@ -72,15 +73,64 @@ def evidence_from_simulation(sim: Any) -> np.ndarray:
     r, e, cfg = sim.readings, sim.estimate, sim.sensors.cfg
     steps, dt, hz = sim.steps, sim.dt, sim.sensors.physics_hz
     fx, fy = r.flow_vel.tolist()
-    rng = max(0.1, -float(e.pos[2]) + float(sim.autopilot.home[2]))
     gp, gv = r.gps_pos.tolist(), r.gps_vel.tolist()
     gps_age = _age(steps, dt, hz, cfg.gps_hz)
     ratio = float(e.gps_innovation) / sim.estimator.cfg.gps_gate
     return build_evidence(
-        flow=((fx, fy, rng, 1.0), _age(steps, dt, hz, cfg.flow_hz)),
+        flow=((fx, fy, float(r.flow_range), float(r.flow_quality)), _age(steps, dt, hz, cfg.flow_hz)),
         imu=((*r.accel.tolist(), *r.gyro.tolist()), 0.0),
         mag=((float(r.mag_heading),), _age(steps, dt, hz, cfg.mag_hz)),
         gps=((gp[0], gp[1], gp[2], gv[0], gv[1]), gps_age),
         baro=((-float(r.baro_alt),), _age(steps, dt, hz, cfg.baro_hz)),
         ekf=((0.0, ratio, 0.0, 0.0, 1.0 if e.gps_rejected else 0.0), gps_age),
     )
+
+
+def flow_velocity_ned(flow_xy: tuple[float, float], euler: tuple[float, float, float], vz_ned: float) -> np.ndarray:
+    """Horizontal NED velocity (m/s) from the body-frame flow velocity, the attitude and the vertical velocity."""
+    roll, pitch, yaw = euler
+    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+                              math.cos(yaw), math.sin(yaw))
+    # rows of body->NED (ZYX Euler)
+    r0 = (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr)
+    r1 = (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr)
+    r2 = (-sp, cp * sr, cp * cr)
+    fx, fy = flow_xy
+    bz = (vz_ned - r2[0] * fx - r2[1] * fy) / r2[2] if abs(r2[2]) > 0.1 else 0.0
+    return np.array([r0[0] * fx + r0[1] * fy + r0[2] * bz, r1[0] * fx + r1[1] * fy + r1[2] * bz])
+
+
+# What a student reads of E_t beside O_t: the residuals between the estimate and what the sensors a GPS
+# spoofer does not control say (each 0 when its source is not valid), in units of about one typical value.
+EVIDENCE_FEATURES = ("flow_res_n", "flow_res_e", "flow_valid", "gps_vel_res_n", "gps_vel_res_e", "mag_res",
+                     "ekf_pos_ratio", "ekf_glitch")
+N_EVIDENCE_FEATURES = len(EVIDENCE_FEATURES)
+_E = {name: oc.evidence_index(name) for name in ("flow_vx", "flow_vy", "gps_vn", "gps_ve", "mag_heading",
+                                                 "ekf_pos_horiz_ratio", "ekf_gps_glitch")}
+_VALID = oc.EVIDENCE_VALID
+FEATURE_CLIP = 5.0
+
+
+def evidence_features(obs: np.ndarray, evidence: np.ndarray | None) -> np.ndarray:
+    """The student's evidence input from O_t and E_t (float32, ``EVIDENCE_FEATURES``): estimated minus flow
+    velocity (NED, m/s), flow validity, estimated minus GPS velocity (m/s), estimated minus magnetic heading
+    (per 0.5 rad), the EKF's horizontal position test ratio (per 5) and its GPS-glitch flag; all zero
+    without E_t."""
+    f = np.zeros(N_EVIDENCE_FEATURES, dtype=np.float32)
+    if evidence is None:
+        return f
+    e = evidence
+    vn, ve, vd = float(obs[oc.OBS_VEL.start]), float(obs[oc.OBS_VEL.start + 1]), float(obs[oc.OBS_VEL.start + 2])
+    if e[_VALID["flow"]] > 0.5:
+        euler = (float(obs[oc.OBS_ATT.start]), float(obs[oc.OBS_ATT.start + 1]), float(obs[oc.OBS_YAW]))
+        fn, fe = flow_velocity_ned((float(e[_E["flow_vx"]]), float(e[_E["flow_vy"]])), euler, vd)
+        f[0], f[1], f[2] = vn - fn, ve - fe, 1.0
+    if e[_VALID["gps"]] > 0.5:
+        f[3], f[4] = vn - float(e[_E["gps_vn"]]), ve - float(e[_E["gps_ve"]])
+    if e[_VALID["mag"]] > 0.5:
+        d = float(obs[oc.OBS_YAW]) - float(e[_E["mag_heading"]])
+        f[5] = (math.remainder(d, 2.0 * math.pi)) / 0.5
+    if e[_VALID["ekf"]] > 0.5:
+        f[6] = float(e[_E["ekf_pos_horiz_ratio"]]) / 5.0
+        f[7] = float(e[_E["ekf_gps_glitch"]])
+    return np.clip(np.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0), -FEATURE_CLIP, FEATURE_CLIP)

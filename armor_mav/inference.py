@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from armor_mav import observation as oc
+from armor_mav.evidence import N_EVIDENCE_FEATURES
 
 F32 = np.float32
 _INV_SCALE = (1.0 / oc.OBS_SCALE).astype(F32)
@@ -123,6 +124,7 @@ class NumpyStudent:
         self.delta_gain = F32(n.options["delta_gain"])
         self.w_in, self.b_in = n.linear("inp.0")
         self.use_action = self.tracking or self.w_in.shape[0] == 2 * oc.OBS_DIM + oc.ACTION_DIM
+        self.evidence = bool(n.options.get("evidence", False))  # reads the E_t features after the action
         self.w_ih = np.ascontiguousarray(a["lstm.weight_ih_l0"].T.astype(F32))
         self.w_hh = np.ascontiguousarray(a["lstm.weight_hh_l0"].T.astype(F32))
         self.b_gate = (a["lstm.bias_ih_l0"] + a["lstm.bias_hh_l0"]).astype(F32)
@@ -157,8 +159,10 @@ class NumpyStudent:
         self.past_actions = np.zeros((MAX_LAG, oc.ACTION_DIM), F32)  # and its last actions, oldest first
         self.prev: np.ndarray | None = None
 
-    def step(self, obs: np.ndarray, prev_action: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Advance one control step with raw O_t [12] (float32) and the last action; returns the heads."""
+    def step(self, obs: np.ndarray, prev_action: np.ndarray | None = None,
+             evidence: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Advance one control step with raw O_t [12] (float32), the last action and, for a student that reads
+        them, the E_t features (:func:`armor_mav.evidence.evidence_features`; None: zeros); returns the heads."""
         obs = np.array(obs, F32)  # a copy: kept as O_{t-1}, so a caller may reuse its array
         prev = obs if self.prev is None else self.prev
         d = obs - prev
@@ -166,6 +170,8 @@ class NumpyStudent:
         parts = [obs * _INV_SCALE, self.delta_gain * (d * _INV_SCALE)]
         if self.use_action:
             parts.append(np.zeros(oc.ACTION_DIM, F32) if prev_action is None else np.asarray(prev_action, F32))
+        if self.evidence:
+            parts.append(np.zeros(N_EVIDENCE_FEATURES, F32) if evidence is None else np.asarray(evidence, F32))
         x_in = np.concatenate(parts)
         x = _elu(x_in @ self.w_in + self.b_in)
         g = x @ self.w_ih + self.h @ self.w_hh + self.b_gate

@@ -23,6 +23,7 @@ from torch import nn
 
 from armor_mav import inference
 from armor_mav import observation as oc
+from armor_mav.evidence import N_EVIDENCE_FEATURES
 from armor_mav.weight_files import (  # noqa: F401  (re-exported: the weight-file names stay importable from here)
     FORMAT,
     WEIGHTS_DIR,
@@ -176,12 +177,15 @@ class TrackingStudent(nn.Module):
     and that path, and B grows by it (ungated: a GPS offset is the integral of its velocity offset). With
     ``attack_gate`` X_hat is scaled by a learned gate in [0, 1]: the teacher, trained on X_t = 0 exactly
     without attack, flies imprecisely on small non-zero estimates.
+    With ``evidence`` the step input also carries the E_t features (:func:`armor_mav.evidence.evidence_features`:
+    the estimate against flow, GPS velocity, magnetometer and the EKF's own checks); they reach h, the linear path
+    and the GPS velocity head, so the offset's growth can be read off the flow residual directly.
     State: (h, c, B[, last actions]). Input per step as :class:`StudentLSTM` with ``use_action``.
     """
 
     def __init__(self, hidden: int = 64, latent: int = LATENT_DIM, delta_gain: float = 10.0,
                  teacher_hidden: int = 128, lagged_actions: bool = False, gps_velocity: bool = False,
-                 attack_gate: bool = False) -> None:
+                 attack_gate: bool = False, evidence: bool = False) -> None:
         super().__init__()
         if gps_velocity and not lagged_actions:
             raise ValueError("TrackingStudent: gps_velocity needs lagged_actions (its head reads the lagged actions)")
@@ -190,7 +194,8 @@ class TrackingStudent(nn.Module):
         self.gps_velocity = gps_velocity
         self.attack_gate = attack_gate
         self.use_action = True
-        self.in_dim = 2 * oc.OBS_DIM + oc.ACTION_DIM
+        self.evidence = evidence
+        self.in_dim = 2 * oc.OBS_DIM + oc.ACTION_DIM + (N_EVIDENCE_FEATURES if evidence else 0)
         self.inp = nn.Sequential(nn.Linear(self.in_dim, hidden), nn.ELU())
         self.lstm = nn.LSTM(hidden, hidden, batch_first=True)
         self.priv = nn.Linear(hidden, oc.PRIV_DIM)          # X_hat_t in PRIV_SCALE units
@@ -213,8 +218,15 @@ class TrackingStudent(nn.Module):
         self.teacher.requires_grad_(False)
 
     def step_input(self, obs: torch.Tensor, prev_obs: torch.Tensor,
-                   prev_action: torch.Tensor | None = None) -> torch.Tensor:
-        return StudentLSTM.step_input(self, obs, prev_obs, prev_action)
+                   prev_action: torch.Tensor | None = None, evidence: torch.Tensor | None = None) -> torch.Tensor:
+        """As :meth:`StudentLSTM.step_input`; with ``evidence`` the student's E_t features
+        (:func:`armor_mav.evidence.evidence_features`, [..., N_EVIDENCE_FEATURES]) are appended."""
+        x = StudentLSTM.step_input(self, obs, prev_obs, prev_action)
+        if not self.evidence:
+            return x
+        if evidence is None:
+            evidence = torch.zeros(*obs.shape[:-1], N_EVIDENCE_FEATURES)
+        return torch.cat([x, evidence], dim=-1)
 
     def unexplained(self, x: torch.Tensor) -> torch.Tensor:
         """The position change the reported velocity does not explain, (dp - dt * mean(v_t, v_t-1)), in
@@ -266,6 +278,8 @@ class TrackingStudent(nn.Module):
             a["gps_velocity"] = True
         if self.attack_gate:
             a["attack_gate"] = True
+        if self.evidence:
+            a["evidence"] = True
         return a
 
 

@@ -24,8 +24,9 @@ position, ``ACTION_SCALE`` metres per unit, sent as SET_POSITION_TARGET_LOCAL_NE
 
 E_t (sensor evidence; ``EVIDENCE_DIM`` float32, fields ``EVIDENCE_FIELDS``, one block per source in
 ``EVIDENCE_SOURCES``, slices in ``EVIDENCE_BLOCKS``): what the sensors said, beside the estimate O_t.
-Each block ends with the source's age (s since its sample) and a validity bit (1: present and fresher
-than ``EVIDENCE_MAX_AGE``); a missing source is all zeros (so a vehicle without flow flies with flow_valid 0).
+Each block ends with the source's age (s since its sample) and a validity bit (1: present, fresher
+than ``EVIDENCE_MAX_AGE`` and, for flow, quality above 0); a missing source is all zeros (so a vehicle
+without flow flies with flow_valid 0).
     flow  [vx, vy (body FRD m/s, from integrated flow x range), range (m), quality (0-1), age, valid]
     imu   [specific force x, y, z (body FRD m/s^2), gyro p, q, r (rad/s), age, valid]
     mag   [heading (rad, NED), age, valid]
@@ -169,6 +170,22 @@ def build_privileged(attack_state) -> np.ndarray:
     return x
 
 
+def with_estimate_error(privileged: np.ndarray, est_pos, est_vel, true_pos, true_vel,
+                        aftermath: bool = False) -> np.ndarray:
+    """X_t under estimator injection while GPS is spoofed: the position and velocity bias blocks become the
+    estimate error (estimate minus truth; the spoofed fix drags the estimator, which lags or gates it). With
+    ``aftermath`` (the spoof has just stopped and the estimator has not yet recovered) GPS is still marked as
+    the attacked sensor. Returns a new vector."""
+    x = np.array(privileged, dtype=np.float32)
+    x[BIAS_POS_SLICE] = np.asarray(est_pos, dtype=np.float64) - np.asarray(true_pos, dtype=np.float64)
+    x[BIAS_VEL_SLICE] = np.asarray(est_vel, dtype=np.float64) - np.asarray(true_vel, dtype=np.float64)
+    if aftermath:
+        x[SENSOR_MASK_SLICE.start + SENSORS.index("gps")] = 1.0
+        for i in CORRUPTS["gps"]:
+            x[CORRUPTED_SLICE.start + i] = 1.0
+    return x
+
+
 def attack_label(active) -> np.ndarray:
     """Multi-hot attack-type target over ``ATTACK_CLASSES`` (``none`` when nothing is active)."""
     y = np.zeros(len(ATTACK_CLASSES), dtype=np.float32)
@@ -209,6 +226,8 @@ EVIDENCE_AGE = {s: EVIDENCE_FIELDS.index(f"{s}_age") for s in EVIDENCE_SOURCES}
 EVIDENCE_VALID = {s: EVIDENCE_FIELDS.index(f"{s}_valid") for s in EVIDENCE_SOURCES}
 # Older than this (s) a source is not valid: a few periods of the slowest usual stream rate.
 EVIDENCE_MAX_AGE = {"flow": 0.5, "imu": 0.2, "mag": 0.5, "gps": 1.0, "baro": 0.5, "ekf": 3.0}
+# A source whose quality field reads 0 measured nothing (a flow sensor that lost the ground's texture): not valid.
+EVIDENCE_QUALITY = {"flow": EVIDENCE_VALUES["flow"].index("flow_quality")}
 
 
 def evidence_index(name: str) -> int:
@@ -233,5 +252,7 @@ def build_evidence(**sources: tuple[tuple[float, ...], float] | None) -> np.ndar
         e[start:start + n] = values
         e[start + n] = age
         ok = 0.0 <= age <= EVIDENCE_MAX_AGE[name] and all(math.isfinite(v) for v in values)
+        if name in EVIDENCE_QUALITY and not values[EVIDENCE_QUALITY[name]] > 0.0:
+            ok = False
         e[start + n + 1] = 1.0 if ok else 0.0
     return np.nan_to_num(e, nan=0.0, posinf=0.0, neginf=0.0)

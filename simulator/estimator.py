@@ -172,7 +172,7 @@ class Estimator:
             dz = -r.baro_alt - pz
             pz += c.baro_gain * dz
             vz += c.baro_vel_gain * dz
-        if r.new_flow:
+        if r.new_flow and r.flow_quality > 0.0:
             cyaw, syaw = math.cos(yaw), math.sin(yaw)
             fx, fy = r.flow_vel
             g = c.flow_gain

@@ -246,10 +246,12 @@ class StudentConfig:
     """tracking: a GPS velocity-offset head, integrated into the position offset (needs lagged_actions)."""
     attack_gate: bool = False
     """tracking: X_hat scaled by a learned gate (exactly X_t = 0 when shut)."""
+    evidence: bool = False
+    """tracking: the step input also carries the E_t features (armor_mav.evidence.evidence_features)."""
 
     def __post_init__(self) -> None:
-        if self.kind == "lstm" and (self.lagged_actions or self.gps_velocity or self.attack_gate):
-            raise ValueError("lagged_actions, gps_velocity and attack_gate need kind = 'tracking'")
+        if self.kind == "lstm" and (self.lagged_actions or self.gps_velocity or self.attack_gate or self.evidence):
+            raise ValueError("lagged_actions, gps_velocity, attack_gate and evidence need kind = 'tracking'")
         if self.kind == "tracking" and self.use_action:
             raise ValueError("use_action is for kind = 'lstm' (the tracking student always reads the action)")
         if self.gps_velocity and not self.lagged_actions:

@@ -74,6 +74,12 @@ def parse_attack(attack: AttackArg) -> list[str] | Path | None:
     return fams
 
 
+# Estimator injection: after a GPS spoof stops, its aftermath lasts until the estimator has accepted the true
+# fix for AFTERMATH_ACCEPTED_S, and at most AFTERMATH_MAX_S (beyond the estimator's 5 s reset timeout).
+AFTERMATH_MAX_S = 8.0
+AFTERMATH_ACCEPTED_S = 1.0
+
+
 class GoalReachEnv(gym.Env):
     metadata = {"render_modes": []}
 
@@ -148,6 +154,7 @@ class GoalReachEnv(gym.Env):
         self.sim.autopilot.set_target(PositionTarget(pos=self.sim.truth.pos.copy()))
         self.sim.autopilot.set_mode(Mode.OFFBOARD, self.sim.estimate)
         self.steps = 0
+        self._aftermath_s = self._accepted_s = 0.0
         self.prev_action = np.zeros(3)
         self.prev_pos = self.sim.truth.pos.copy()
         self.start_xy = self.sim.truth.pos[:2].copy()
@@ -163,13 +170,40 @@ class GoalReachEnv(gym.Env):
         t = self.sim.truth
         return oc.build_observation(t.pos, t.vel, euler_from_matrix(t.rot), t.rates, self.goal)
 
+    def _track_aftermath(self) -> None:
+        """Under estimator injection, after a GPS spoof stops the estimate stays off until the estimator
+        accepts the true fix again (it gates a large jump back for its reset timeout): count that window."""
+        if "gps" in self.sim.attack_state.active:
+            self._aftermath_s, self._accepted_s = AFTERMATH_MAX_S, 0.0
+        elif self._aftermath_s > 0.0:
+            dt = 1.0 / oc.CONTROL_HZ
+            self._aftermath_s -= dt
+            self._accepted_s = 0.0 if self.sim.estimate.gps_rejected else self._accepted_s + dt
+            if self._accepted_s >= AFTERMATH_ACCEPTED_S:
+                self._aftermath_s = 0.0
+
+    def _privileged(self) -> tuple[np.ndarray, np.ndarray]:
+        """X_t and the attack label. Under estimator injection X_t's GPS bias is the estimate error the spoof
+        caused, during the spoof and its aftermath (``_track_aftermath``); the label marks GPS for both."""
+        st, sim = self.sim.attack_state, self.sim
+        x, label = oc.build_privileged(st), oc.attack_label(st.active)
+        gps_now = "gps" in st.active
+        aftermath = not gps_now and self._aftermath_s > 0.0
+        if sim.injection == "estimator" and (gps_now or aftermath):
+            e, t = sim.estimate, sim.truth
+            x = oc.with_estimate_error(x, e.pos, e.vel, t.pos, t.vel, aftermath)
+            if aftermath:
+                label = oc.attack_label(("gps",))
+        return x, label
+
     def _info(self, crashed: bool) -> dict:
         st = self.sim.attack_state
         dist = math.dist(self.sim.truth.pos.tolist(), self.goal.tolist())
+        priv, label = self._privileged()
         info = {
             "true_obs": self.true_obs(),
-            "privileged": oc.build_privileged(st),
-            "attack_label": oc.attack_label(st.active),
+            "privileged": priv,
+            "attack_label": label,
             "attack_active": st.active,
             "distance": dist,
             "crashed": crashed,
@@ -195,6 +229,7 @@ class GoalReachEnv(gym.Env):
         sim.autopilot.set_target(PositionTarget(pos=sp, yaw=0.0))
         sim.step(self.physics_per_step)
         self.steps += 1
+        self._track_aftermath()
         crashed = self._crashed()
         t = sim.truth
         c = self.reward_cfg

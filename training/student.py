@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from armor_mav import models
 from armor_mav import observation as oc
+from armor_mav.evidence import evidence_features
 from armor_mav.inference import NumpyStudent
 from training.common import Curve, Timer, episode_attack_name, make_env, plot_curve, write_json
 from training.config import StudentConfig, StudentStageConfig, StudentTrainConfig
@@ -34,26 +35,34 @@ from training.config import StudentConfig, StudentStageConfig, StudentTrainConfi
 _GPS = oc.SENSOR_MASK_SLICE.start + oc.SENSORS.index("gps")
 GPS_ATTACKED = slice(_GPS, _GPS + 1)  # X_t's sensor-mask entry for GPS
 # The per-step arrays of a stored flight (and of a training batch).
-EPISODE_KEYS = ("obs", "priv", "label", "prev_act", "true")
+EPISODE_KEYS = ("obs", "priv", "label", "prev_act", "true", "evid")
+
+
+def _features(student, obs: np.ndarray, info: dict) -> np.ndarray:
+    """The student's E_t features for one step (zeros for a student that does not read E_t)."""
+    return evidence_features(obs, info.get("evidence")) if getattr(student, "evidence", False) \
+        else np.zeros(0, np.float32)
 
 
 def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, noise: float,
             rng: np.random.Generator, seed: int, bar: tqdm, curve: Curve, t0: int) -> tuple[list[dict], float, int]:
     """Fly ``episodes`` flights; returns the episodes, the on-policy latent error and the step count."""
     deployed = NumpyStudent(student)  # the deployed single-step path, a copy of the current weights
+    env.unwrapped.with_evidence = bool(getattr(student, "evidence", False))
     data, err, n_err, steps = [], 0.0, 0, 0
     for k in range(episodes):
         obs, info = env.reset(seed=seed + k)
         deployed.reset()
         tag = episode_attack_name(env)
         flight = {"obs": [obs], "priv": [info["privileged"]], "label": [info["attack_label"]],
-                  "prev_act": [np.zeros(3)], "true": [info["true_obs"]]}
+                  "prev_act": [np.zeros(3)], "true": [info["true_obs"]], "evid": [_features(student, obs, info)]}
         prev_a = np.zeros(3, np.float32)
         total, done = 0.0, False
         while not done:
             with torch.no_grad():
                 l_bar = teacher(models.scale_state(models.as_tensor(obs), models.as_tensor(info["privileged"])))
-                l_stu = torch.from_numpy(deployed.step(obs, prev_a)["features"])
+                feats = flight["evid"][-1] if deployed.evidence else None
+                l_stu = torch.from_numpy(deployed.step(obs, prev_a, feats)["features"])
                 err += float(torch.sum((l_stu - l_bar) ** 2))
                 n_err += 1
                 a = policy(l_bar if teacher_drives else l_stu).numpy()
@@ -65,7 +74,7 @@ def collect(env, teacher, student, policy, episodes: int, teacher_drives: bool, 
             done = term or trunc
             if not done:
                 for key, value in zip(EPISODE_KEYS, (obs, info["privileged"], info["attack_label"], a,
-                                                     info["true_obs"])):
+                                                     info["true_obs"], _features(student, obs, info))):
                     flight[key].append(value)
         n = len(flight["obs"])
         bar.update(n)
@@ -88,12 +97,18 @@ def _batch(eps: list[dict]) -> dict[str, torch.Tensor]:
     return out
 
 
+def _step_input(student, b: dict[str, torch.Tensor], prev: torch.Tensor) -> torch.Tensor:
+    if getattr(student, "evidence", False):
+        return student.step_input(b["obs"], prev, b["prev_act"], b["evid"])
+    return student.step_input(b["obs"], prev, b["prev_act"])
+
+
 def latent_error(buffer: list[dict], teacher, student) -> float:
     """Mean ||l - l_bar||^2 over held-out flights, the student stepped over each whole flight."""
     b = _batch(buffer)
     with torch.no_grad():
         prev = torch.cat([b["obs"][:, :1], b["obs"][:, :-1]], dim=1)
-        out, _ = student(student.step_input(b["obs"], prev, b["prev_act"]))
+        out, _ = student(_step_input(student, b, prev))
         l_bar = teacher(models.scale_state(b["obs"], b["priv"]))
         err = ((out["features"] - l_bar) ** 2).sum(-1)
     return float((err * b["mask"]).sum() / b["mask"].sum())
@@ -112,7 +127,7 @@ def train_on(buffer: list[dict], teacher, student, policy, opt, tc: StudentTrain
             b = _batch([buffer[j] for j in order[i:i + B]])
             obs, mask = b["obs"], b["mask"]
             prev = torch.cat([obs[:, :1], obs[:, :-1]], dim=1)
-            x = student.step_input(obs, prev, b["prev_act"])
+            x = _step_input(student, b, prev)
             with torch.no_grad():
                 l_bar = teacher(models.scale_state(obs, b["priv"]))
                 a_bar = policy(l_bar)
@@ -168,7 +183,8 @@ def new_student(sc: StudentConfig, teacher: models.TeacherVAE) -> models.Student
                          "it needs a teacher trained with corrected_input = true")
     student = models.TrackingStudent(hidden=sc.hidden, latent=teacher.latent, delta_gain=sc.delta_gain,
                                      teacher_hidden=teacher.hidden, lagged_actions=sc.lagged_actions,
-                                     gps_velocity=sc.gps_velocity, attack_gate=sc.attack_gate)
+                                     gps_velocity=sc.gps_velocity, attack_gate=sc.attack_gate,
+                                     evidence=sc.evidence)
     student.teacher.load_state_dict(teacher.state_dict())  # frozen copy: the latent is read through it
     return student
 

@@ -185,21 +185,20 @@ class MessageBuilders:
                                           [float(x) for x in quaternion_from_matrix(e.rot)], *map(float, v_body),
                                           *map(float, e.rates), nan21, nan21, 0, M.MAV_ESTIMATOR_TYPE_NAIVE, 100)
 
-    def _flow_height(self) -> float:
-        return max(0.1, -self.sim.estimate.pos[2] + self.sim.autopilot.home[2])
-
     def optical_flow_rad(self) -> M.MAVLink_optical_flow_rad_message:
         """Integrated flow: linear motion along +x gives +integrated_y, along +y gives -integrated_x."""
-        r, dt, h = self.sim.readings, FLOW_INTEGRATION, self._flow_height()
+        r, dt = self.sim.readings, FLOW_INTEGRATION
+        h, quality = max(0.05, float(r.flow_range)), round(255 * float(r.flow_quality))
         fx, fy = r.flow_vel
         return M.MAVLink_optical_flow_rad_message(self._us(), 0, int(dt * 1e6), float(-fy / h * dt), float(fx / h * dt),
                                                   float(r.gyro[0] * dt), float(r.gyro[1] * dt), float(r.gyro[2] * dt),
-                                                  1500, 255, 0, float(h))
+                                                  1500, quality, 0, h)
 
     def optical_flow(self) -> M.MAVLink_optical_flow_message:
-        r, h = self.sim.readings, self._flow_height()
+        r = self.sim.readings
+        h, quality = max(0.05, float(r.flow_range)), round(255 * float(r.flow_quality))
         fx, fy = r.flow_vel
-        return M.MAVLink_optical_flow_message(self._us(), 0, 0, 0, float(fx), float(fy), 255, float(h),
+        return M.MAVLink_optical_flow_message(self._us(), 0, 0, 0, float(fx), float(fy), quality, h,
                                               float(-fy / h), float(fx / h))
 
     def estimator_status(self) -> M.MAVLink_estimator_status_message:
@@ -208,7 +207,7 @@ class MessageBuilders:
         e, sim = self.sim.estimate, self.sim
         flags = ESTIMATOR_OK | (M.ESTIMATOR_GPS_GLITCH if e.gps_rejected else 0)
         ratio = float(e.gps_innovation) / sim.estimator.cfg.gps_gate
-        sx, _, sz = sim.sensors.cfg.gps_pos_std
+        sx, _, sz = (math.hypot(a, b) for a, b in zip(sim.sensors.cfg.gps_pos_std, sim.sensors.cfg.gps_wander_std))
         return M.MAVLink_estimator_status_message(self._us(), flags, 0.0, ratio, 0.0, 0.0, 0.0, 0.0, float(sx),
                                                   float(sz))
 
