@@ -6,7 +6,10 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   velocity (the barometer's, which a GPS spoofer does not move) and rotated by the estimated attitude.
 * Detector: a clamped CUSUM on the magnitude of the low-passed horizontal residual ``v_estimate - v_flow``
   (the estimate's velocity follows a drifting GPS, the flow does not), plus a jump test on the
-  position residual, for offsets that arrive at once.
+  position residual against a fast anchor (time constant ``jump_s``), for offsets that arrive at once.
+* Flow bias: while nothing is suspected, a slow low-pass of ``v_estimate - v_flow`` (time constant
+  ``flow_bias_s``) learns the flow's own bias and scale error at the current speed; it is added back to
+  the flow before anything else reads it, and frozen while the alarm holds.
 * Offset filter: a complementary filter. The flow is dead-reckoned into a position ``p_flow``; the
   anchor ``b`` follows ``p_estimate - p_flow`` slowly (time constant ``anchor_s``) while nothing is
   suspected, absorbing the dead-reckoning drift. When the detector fires, the anchor is frozen at its
@@ -38,9 +41,11 @@ class SpoofDetectorConfig:
     cusum_slack: float = 0.2  # m/s of residual the CUSUM ignores (noise, estimator lag)
     cusum_threshold: float = 0.3  # m of integrated excess residual that raises the alarm
     cusum_max: float = 0.6  # the CUSUM is clamped here, so it falls back to zero soon after the residual does
-    jump_m: float = 1.0  # position residual that raises the alarm at once
+    jump_m: float = 2.5  # position residual that raises the alarm at once (above the GPS wander)...
+    jump_s: float = 2.0  # ...measured against an anchor with this (short) time constant
     anchor_s: float = 20.0  # time constant of the anchor while nothing is suspected
-    clear_m: float = 0.5  # the alarm clears once the offset stays under this...
+    flow_bias_s: float = 20.0  # time constant of the flow-bias estimate while nothing is suspected
+    clear_m: float = 1.5  # the alarm clears once the offset stays under this (about the GPS wander)...
     clear_s: float = 3.0  # ...for this long, with the CUSUM at zero
 
 
@@ -54,6 +59,8 @@ class SpoofDetector:
     def reset(self) -> None:
         self.p_flow: np.ndarray | None = None  # dead-reckoned position, in O_t's goal-relative frame
         self.anchor = np.zeros(2)
+        self.fast_anchor: np.ndarray | None = None
+        self.flow_bias = np.zeros(2)
         self.anchor_at_zero = np.zeros(2)
         self.residual = np.zeros(2)
         self.cusum = 0.0
@@ -75,6 +82,9 @@ class SpoofDetector:
         if flow_ok:
             euler = tuple(float(x) for x in obs[oc.OBS_ATT])
             v_flow = flow_velocity_ned((float(evidence[_FLOW_VX]), float(evidence[_FLOW_VY])), euler, float(vel[2]))
+            if not self.alarm:
+                self.flow_bias = self.flow_bias + (c.dt / c.flow_bias_s) * ((vel[:2] - v_flow) - self.flow_bias)
+            v_flow = v_flow + self.flow_bias
         else:
             v_flow = vel[:2]
         if self.p_flow is None:
@@ -82,6 +92,8 @@ class SpoofDetector:
         else:
             self.p_flow = self.p_flow + v_flow * c.dt
         d = pos - self.p_flow
+        if self.fast_anchor is None:
+            self.fast_anchor = d.copy()
         a = c.dt / (c.residual_lowpass_s + c.dt)
         self.residual = self.residual + a * ((vel[:2] - v_flow) - self.residual)
         self.cusum = min(c.cusum_max, max(0.0, self.cusum + (float(np.hypot(*self.residual)) - c.cusum_slack) * c.dt))
@@ -89,7 +101,8 @@ class SpoofDetector:
             self.anchor = self.anchor + (c.dt / c.anchor_s) * (d - self.anchor)
             if self.cusum == 0.0:
                 self.anchor_at_zero = self.anchor.copy()
-            if flow_ok and (self.cusum > c.cusum_threshold or float(np.hypot(*(d - self.anchor))) > c.jump_m):
+            self.fast_anchor = self.fast_anchor + (c.dt / c.jump_s) * (d - self.fast_anchor)
+            if flow_ok and (self.cusum > c.cusum_threshold or float(np.hypot(*(d - self.fast_anchor))) > c.jump_m):
                 self.alarm, self.calm_s = True, 0.0
                 self.anchor = self.anchor_at_zero.copy()
         if self.alarm:
@@ -99,4 +112,5 @@ class SpoofDetector:
             if self.calm_s >= c.clear_s:
                 self.alarm, self.offset = False, np.zeros(2)
                 self.anchor_at_zero = self.anchor.copy()
+                self.fast_anchor = d.copy()
         return self.offset if self.alarm else np.zeros(2)

@@ -2,11 +2,16 @@ import numpy as np
 import pytest
 
 from simulator import Simulation
+from simulator.sensors import SensorConfig
+
+# Tests of physics, control and attack arithmetic fly white-noise sensors, so that they test the mechanics and
+# not the luck of one wandering-GPS draw; the realistic error model has its own tests (tests/test_sensors.py).
+WHITE = SensorConfig.white()
 
 
 @pytest.fixture
 def sim():
-    s = Simulation("x500", seed=7)
+    s = Simulation("x500", seed=7, sensor_config=WHITE)
     yield s
     s.close()
 

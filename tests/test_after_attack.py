@@ -41,7 +41,8 @@ def test_flying_on_keeps_the_judgement_at_attack_end():
     a = on["per_mission_after_attack"]
     assert [m["error_at_attack_end"] for m in a] == [m["error_at_attack_end"] for m in stop["per_mission_after_attack"]]
     assert all(m["worst_error_after_attack"] >= m["error_at_attack_end"] for m in a)
-    assert on["mission_end_0p5m"] == 1.0  # the plain autopilot flies back to the goal once GPS is honest
+    # the plain autopilot flies back to the goal once GPS is honest (to within the GPS receiver's own wander)
+    assert all(m["error_at_mission_end"] < min(2.5, m["worst_error_after_attack"]) for m in a)
 
 
 def test_campaign_after_attack_table(tmp_path):
@@ -56,4 +57,4 @@ def test_campaign_after_attack_table(tmp_path):
     meta = json.loads((tmp_path / "out" / "results.json").read_text())["meta"]
     assert meta["fly_on"] and meta["goal_distance"] == [30.0, 60.0] and meta["carrot_m"] == 15.0
     gps = next(r for r in rep["results"] if r["attack"] == "gps")
-    assert gps["missions_attack_ended"] == 1 and gps["error_at_mission_end_mean"] < 0.5
+    assert gps["missions_attack_ended"] == 1 and gps["error_at_mission_end_mean"] < 2.5

@@ -23,18 +23,43 @@ def test_observation_contract_and_info():
     assert obs.shape == (oc.OBS_DIM,) and obs.dtype == np.float32
     goal = env.unwrapped.goal
     assert np.allclose(obs[:3], env.unwrapped.sim.estimate.pos - goal, atol=1e-5)
-    for _ in range(60):
+    for _ in range(150):
         obs, r, term, trunc, info = env.step(np.zeros(3, np.float32))
     x = info["privileged"]
     assert x.shape == (oc.PRIV_DIM,)
     mask = x[oc.SENSOR_MASK_SLICE]
     assert mask[oc.SENSORS.index("gps")] == 1.0 and mask.sum() == 1.0  # GPS is the attacked sensor
     assert np.all(x[oc.CORRUPTED_SLICE][:6] == 1.0)  # position and velocity corrupted
-    assert np.linalg.norm(x[oc.BIAS_POS_SLICE]) > 0.5  # the GPS bias, in metres
+    sim = env.unwrapped.sim
+    # estimator injection: X_t's bias is the estimate error the spoof caused (estimate minus truth)
+    assert np.allclose(x[oc.BIAS_POS_SLICE], sim.estimate.pos - sim.truth.pos, atol=1e-5)
+    assert np.allclose(x[oc.BIAS_VEL_SLICE], sim.estimate.vel - sim.truth.vel, atol=1e-5)
+    assert np.linalg.norm(x[oc.BIAS_POS_SLICE]) > 0.5  # metres
     assert x[oc.ELAPSED_INDEX] > 0 and x[oc.REMAINING_INDEX] > 0  # elapsed and remaining time
     assert info["attack_label"][oc.ATTACK_CLASSES.index("gps")] == 1.0
     # the observation is spoofed, the ground-truth observation is not
     assert np.linalg.norm(obs[:3] - info["true_obs"][:3]) > 0.5
+    env.close()
+
+
+def test_estimator_injection_aftermath_keeps_gps_marked_until_the_estimator_recovers():
+    """A 12 m GPS jump that stops: the estimator gates the jump back, so the estimate stays off for its reset
+    timeout; X_t keeps marking GPS with the estimate error through that aftermath, then returns to zero."""
+    from simulator.attacks import AttackSchedule, make_attack
+
+    env = gym.make("armor/GoalReach-v0", attack="none", episode_s=40.0)
+    u = env.unwrapped
+    u.forced_schedule = AttackSchedule([make_attack("gps-stair", start=1.0, duration=10.0, magnitude=12.0,
+                                                    step=12.0, period=20.0)])
+    env.reset(seed=3)
+    seen = []
+    for _ in range(int(25 * 30)):
+        _, _, term, trunc, info = env.step(np.zeros(3, np.float32))
+        seen.append((u.sim.time, bool(info["attack_active"]), info["privileged"][oc.SENSOR_MASK_SLICE][0],
+                     float(np.linalg.norm(info["privileged"][oc.BIAS_POS_SLICE]))))
+    after = [s for s in seen if s[0] > 11.5 and not s[1]]
+    assert after and after[0][2] == 1.0 and after[0][3] > 3.0  # just after the spoof: still marked, still off
+    assert seen[-1][2] == 0.0 and seen[-1][3] == 0.0  # recovered: X_t is zero again
     env.close()
 
 

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import fly_sim_offboard
+from conftest import WHITE, fly_sim_offboard
 
 from simulator import Simulation
 from simulator.attacks import AttackSchedule, make_attack
@@ -14,7 +14,7 @@ from simulator.rotations import euler_from_matrix
 
 @pytest.mark.parametrize("airframe", ["x500", "cf2x"])
 def test_hover_holds_altitude_for_30_s(airframe):
-    sim = Simulation(airframe, seed=1)
+    sim = Simulation(airframe, seed=1, sensor_config=WHITE)
     sim.reset(airborne_alt=5.0)
     alts = []
     fly_sim_offboard(sim, 30.0, record=lambda s: alts.append(-s.truth.pos[2]))
@@ -40,7 +40,7 @@ def test_position_step_settles_with_bounded_overshoot(sim):
 def test_same_seed_same_trajectory():
     runs = []
     for _ in range(2):
-        s = Simulation("x500", seed=42)
+        s = Simulation("x500", seed=42, sensor_config=WHITE)
         s.reset(airborne_alt=5.0, schedule=AttackSchedule([make_attack("mag", magnitude=40.0, start=1.0,
                                                                        duration=5.0, seed=3)]))
         s.autopilot.set_target(PositionTarget(pos=np.array([3.0, 2.0, -6.0])))
@@ -49,7 +49,7 @@ def test_same_seed_same_trajectory():
         runs.append((s.truth.pos.copy(), s.estimate.pos.copy()))
         s.close()
     assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
-    other = Simulation("x500", seed=43)
+    other = Simulation("x500", seed=43, sensor_config=WHITE)
     other.reset(airborne_alt=5.0)
     fly_sim_offboard(other, 1.0)
     assert not np.array_equal(other.estimate.pos, runs[0][1])
@@ -132,7 +132,7 @@ def test_slow_gps_drift_is_accepted(sim):
 @pytest.mark.parametrize("injection", ["observation", "estimator"])
 def test_gyro_attack_offsets_attitude_estimate_by_amplitude(injection):
     amp = 20.0
-    sim = Simulation("x500", seed=5, injection=injection)
+    sim = Simulation("x500", seed=5, injection=injection, sensor_config=WHITE)
     sched = AttackSchedule([make_attack("gyro", magnitude=amp, axis="roll", frequency=0.25, start=1.0,
                                         duration=8.0)])
     sim.reset(airborne_alt=10.0, schedule=sched)
@@ -157,7 +157,7 @@ def test_gyro_attack_offsets_attitude_estimate_by_amplitude(injection):
 
 
 def test_observation_injection_keeps_autopilot_on_clean_estimate():
-    sim = Simulation("x500", seed=3, injection="observation")
+    sim = Simulation("x500", seed=3, injection="observation", sensor_config=WHITE)
     sched = AttackSchedule([make_attack("gps", magnitude=6.0, direction=(0, 1, 0), rate=2.0, start=1.0,
                                         duration=30.0)])
     sim.reset(airborne_alt=5.0, schedule=sched)
