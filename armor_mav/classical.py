@@ -15,7 +15,7 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   suspected, absorbing the dead-reckoning drift. When the detector fires, the anchor is frozen at its
   value from the last instant the CUSUM was zero (the change-time estimate), so the offset
   ``p_estimate - p_flow - b`` is the whole spoof since the change. The alarm clears once the CUSUM is
-  back to zero and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
+  below half its threshold and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
 
 Without a valid flow block the filter dead-reckons on the estimate's own velocity: it detects nothing
 and holds whatever offset it had.
@@ -107,7 +107,7 @@ class SpoofDetector:
                 self.anchor = self.anchor_at_zero.copy()
         if self.alarm:
             self.offset = d - self.anchor
-            calm = self.cusum == 0.0 and float(np.hypot(*self.offset)) < c.clear_m
+            calm = self.cusum < 0.5 * c.cusum_threshold and float(np.hypot(*self.offset)) < c.clear_m
             self.calm_s = self.calm_s + c.dt if calm else 0.0
             if self.calm_s >= c.clear_s:
                 self.alarm, self.offset = False, np.zeros(2)

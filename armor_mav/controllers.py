@@ -5,7 +5,9 @@
     action, info = ctl.act(obs)      # obs: float32[12] O_t; action in [-1, 1]^3
     action, info = ctl.act(obs, evidence=e)  # controllers with ``needs_evidence`` also read E_t
 
-Names: ``armor`` (student LSTM + policy), ``armor-teacher`` (needs ``act(obs, privileged=X_t)``),
+Names: ``armor`` (student LSTM + policy; the shipped student reads E_t as well), ``armor-v1`` (the earlier
+student, trained in observation injection on white-noise sensors, O_t only), ``armor-teacher`` (needs
+``act(obs, privileged=X_t)``),
 ``baseline-rl``, ``rarl``, ``hrp``, ``pid`` (the autopilot heading straight for the goal),
 ``pid-ekf`` (pid towards the goal plus the GPS offset a classical detector and filter estimate from E_t,
 :mod:`armor_mav.classical`; without E_t it is ``pid``),
@@ -41,10 +43,10 @@ if TYPE_CHECKING:
 
     from armor_mav import models
 
-_WEIGHT_FILE = {"armor": "armor", "armor-teacher": "armor", "baseline-rl": "baseline-rl", "rarl": "rarl",
-                "hrp": "hrp", "armor-zs-gps": "armor-zs-gps", "armor-zs-gyro": "armor-zs-gyro"}
+_WEIGHT_FILE = {"armor": "armor", "armor-v1": "armor-v1", "armor-teacher": "armor", "baseline-rl": "baseline-rl",
+                "rarl": "rarl", "hrp": "hrp", "armor-zs-gps": "armor-zs-gps", "armor-zs-gyro": "armor-zs-gyro"}
 # Controllers that step numpy copies of their networks whichever file they load: .pt and .npz give the same actions.
-SAME_ON_BOTH_FORMATS = ("armor", "armor-zs-gps", "armor-zs-gyro")
+SAME_ON_BOTH_FORMATS = ("armor", "armor-v1", "armor-zs-gps", "armor-zs-gyro")
 FORMATS = ("pt", "npz")
 
 
@@ -376,7 +378,8 @@ def load_controller(name: str, weights_dir: str | Path | None = None, fmt: str |
 
 
 def _from_weights(name: str, mods: dict, record: dict) -> Controller:
-    need = {"armor": ("student", "policy"), "armor-teacher": ("teacher", "policy"), "baseline-rl": ("policy",),
+    need = {"armor": ("student", "policy"), "armor-v1": ("student", "policy"), "armor-teacher": ("teacher", "policy"),
+            "baseline-rl": ("policy",),
             "rarl": ("policy",), "hrp": ("policy", "critic"), "armor-zs-gps": ("student", "policy"),
             "armor-zs-gyro": ("student", "policy")}[name]
     missing = [k for k in need if k not in mods]
@@ -384,7 +387,7 @@ def _from_weights(name: str, mods: dict, record: dict) -> Controller:
         raise ValueError(f"weights for {name} lack module(s) {', '.join(missing)}")
     if name == "armor-teacher":
         return TeacherController(mods["teacher"], mods["policy"])
-    if name in ("armor", "armor-zs-gps", "armor-zs-gyro"):
+    if name in ("armor", "armor-v1", "armor-zs-gps", "armor-zs-gyro"):
         return ArmorController(mods["student"], mods["policy"], name)
     if name == "hrp":
         sw = record.get("switch", {})

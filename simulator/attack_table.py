@@ -21,7 +21,12 @@ FAMILIES: dict[str, tuple[str, str]] = {
     "flow": ("flow", "random"),
     "gps-ramp": ("gps", "ramp"),
     "gps-stair": ("gps", "stair"),
+    # a GPS drift whose spoofer also moves the optical flow consistently (the flow reports the spoof's velocity
+    # while the offset grows): what a careful attacker does against a flow cross-check; evaluation only
+    "gps-flow": ("gps", "drift-flow"),
 }
+# families flown only when asked for (not drawn by default in training)
+EVALUATION_ONLY = ("gps-flow",)
 # the attacked sensors, in the order of their first family
 SENSORS: tuple[str, ...] = tuple(dict.fromkeys(sensor for sensor, _ in FAMILIES.values()))
 # sensor -> the patterns it can be attacked with, in family order
@@ -37,7 +42,7 @@ EXTENDED_MAGNITUDE_RANGE = {**MAGNITUDE_RANGE, "gps": (1.0, 100.0)}
 RANGES = {"paper": MAGNITUDE_RANGE, "extended": EXTENDED_MAGNITUDE_RANGE}
 MAGNITUDE_UNIT = {"gps": "m", "gyro": "deg", "accel": "m/s^2", "mag": "deg", "flow": "m/s"}
 MAX_DURATION = {"gps": 60.0, "gyro": 60.0, "accel": 30.0, "mag": 60.0, "flow": 30.0}
-RATE_RANGE = {"drift": (0.2, 5.0), "ramp": (0.01, 1.0)}  # m/s of GPS offset growth
+RATE_RANGE = {"drift": (0.2, 5.0), "ramp": (0.01, 1.0), "drift-flow": (0.2, 5.0)}  # m/s of GPS offset growth
 STEP_RANGE = (0.1, 20.0)  # m per stair step (at most the magnitude)
 PERIOD_RANGE = (0.5, 20.0)  # s between stair steps
 FREQUENCY_RANGE = (0.05, 5.0)  # Hz, oscillatory attacks
@@ -45,7 +50,7 @@ HOLD_RANGE = (0.05, 5.0)  # s, how long a random bias is held before it is resam
 GYRO_AXES = ("roll", "pitch", "yaw")
 ACCEL_AXES = ("x", "y", "z")
 # the parameters each pattern uses besides sensor, pattern, magnitude, start and duration
-PATTERN_PARAMS = {"drift": ("direction", "rate"), "ramp": ("direction", "rate"),
+PATTERN_PARAMS = {"drift": ("direction", "rate"), "ramp": ("direction", "rate"), "drift-flow": ("direction", "rate"),
                   "stair": ("direction", "step", "period"), "oscillatory": ("axis", "frequency"),
                   "random": ("hold", "seed")}
 
@@ -177,7 +182,7 @@ def sample_attack(family: str, rng: np.random.Generator, start_range: tuple[floa
     if sensor == "gps":
         heading = rng.uniform(0, 2 * math.pi)
         params["direction"] = (math.cos(heading), math.sin(heading), 0.0)
-        if pattern == "drift":
+        if pattern in ("drift", "drift-flow"):
             params["rate"] = float(rng.uniform(0.5, 3.0))
         elif pattern == "ramp":
             params["rate"] = float(rng.uniform(0.05, 0.5))

@@ -19,6 +19,7 @@ import numpy as np
 
 from simulator.attack_table import (
     ACCEL_AXES,
+    EVALUATION_ONLY,
     FAMILIES,
     GYRO_AXES,
     MAGNITUDE_RANGE,
@@ -35,7 +36,8 @@ from simulator.attack_table import (
 from simulator.sensors import RawReadings
 
 __all__ = [
-    "ACCEL_AXES", "FAMILIES", "GYRO_AXES", "MAGNITUDE_RANGE", "MAGNITUDE_UNIT", "MAX_DURATION", "PATTERNS",
+    "ACCEL_AXES", "EVALUATION_ONLY", "FAMILIES", "GYRO_AXES", "MAGNITUDE_RANGE", "MAGNITUDE_UNIT", "MAX_DURATION",
+    "PATTERNS",
     "SENSORS", "AttackSchedule", "AttackSpec", "AttackState", "RawAttack", "ScenarioError", "apply_attack",
     "load_scenario", "make_attack", "sample_attack", "schedule_from_dict", "validate",
 ]
@@ -74,7 +76,7 @@ class RawAttack:
                            self.active, self.elapsed, self.remaining)
 
 
-_DRIFT, _RAMP, _STAIR, _GYRO, _ACCEL, _MAG, _FLOW = range(7)  # evaluate's pattern codes
+_DRIFT, _RAMP, _DRIFT_FLOW, _STAIR, _GYRO, _ACCEL, _MAG, _FLOW = range(8)  # evaluate's pattern codes (GPS first)
 
 
 def _add_at(v: tuple[float, float, float], i: int, x: float) -> tuple[float, float, float]:
@@ -115,6 +117,7 @@ class AttackSchedule:
         """The combined biases at time ``t`` (``active`` is empty while no attack is active)."""
         st = None
         names: list[str] = []
+        flow_follows = False
         first = last = 0.0
         plan = self._plan if self.specs == self._plan_specs else self._compiled()
         for start, end, sensor, code, s, k in plan:
@@ -138,6 +141,9 @@ class AttackSchedule:
                 if code != _STAIR and b < s.magnitude:
                     vx, vy, vz = st.gps_vel
                     st.gps_vel = (vx + s.rate * ux, vy + s.rate * uy, vz + s.rate * uz)
+                    if code == _DRIFT_FLOW:  # the flow moves with the spoof (body axes taken as NED: yaw 0)
+                        st.flow = (st.flow[0] + s.rate * ux, st.flow[1] + s.rate * uy)
+                flow_follows = flow_follows or code == _DRIFT_FLOW
             elif code == _GYRO:
                 i, w, a = k
                 st.gyro_att = _add_at(st.gyro_att, i, a * math.sin(w * tau))
@@ -152,6 +158,8 @@ class AttackSchedule:
                 st.flow = (st.flow[0] + fx, st.flow[1] + fy)
         if st is None:
             return RawAttack()
+        if flow_follows and "flow" not in names:
+            names.append("flow")
         st.active = tuple(names)
         st.elapsed = t - first
         st.remaining = last - t
@@ -166,7 +174,7 @@ class AttackSchedule:
                 if s.sensor == "gps":
                     dx, dy, dz = s.direction
                     n = math.sqrt(dx * dx + dy * dy + dz * dz)
-                    code = {"drift": _DRIFT, "ramp": _RAMP, "stair": _STAIR}[s.pattern]
+                    code = {"drift": _DRIFT, "ramp": _RAMP, "drift-flow": _DRIFT_FLOW, "stair": _STAIR}[s.pattern]
                     k = (dx / n, dy / n, dz / n)
                 elif s.sensor == "gyro":  # gyro and mag magnitudes are in degrees (MAGNITUDE_UNIT)
                     code, k = _GYRO, (GYRO_AXES.index(s.axis), 2 * math.pi * s.frequency, math.radians(s.magnitude))

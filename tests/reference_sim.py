@@ -24,7 +24,7 @@ from simulator.world import Simulation
 def bias_value(spec: AttackSpec, tau: float) -> float:
     """The scalar bias of a GPS or oscillatory ``spec`` at ``tau`` seconds into the attack (sensor units)."""
     m = spec.magnitude
-    if spec.pattern in ("drift", "ramp"):
+    if spec.pattern in ("drift", "ramp", "drift-flow"):
         return min(spec.rate * tau, m)
     if spec.pattern == "stair":
         return min(spec.step * (1 + math.floor(tau / spec.period)), m)
@@ -51,6 +51,8 @@ def attack_state(specs: list[AttackSpec], t: float) -> AttackState:
             st.gps_pos = st.gps_pos + b * u
             if s.pattern != "stair" and b < s.magnitude:  # while the offset grows, the velocity agrees
                 st.gps_vel = st.gps_vel + s.rate * u
+                if s.pattern == "drift-flow":  # ... and so does the flow (body axes as NED)
+                    st.flow = st.flow + s.rate * u[:2]
         elif s.sensor == "gyro":  # degrees, as an attitude bias with its derivative on the rates
             i, w = GYRO_AXES.index(s.axis), 2 * math.pi * s.frequency
             st.gyro_att[i] += math.radians(bias_value(s, tau))
@@ -62,7 +64,8 @@ def attack_state(specs: list[AttackSpec], t: float) -> AttackState:
         else:
             st.flow = st.flow + random_bias(s, tau)
     if active:
-        st.active = tuple(name for name in SENSORS if any(s.sensor == name for s in active))
+        attacked = {s.sensor for s in active} | ({"flow"} if any(s.pattern == "drift-flow" for s in active) else set())
+        st.active = tuple(name for name in SENSORS if name in attacked)
         st.elapsed = t - min(s.start for s in active)
         st.remaining = max(s.end for s in active) - t
     return st

@@ -6,9 +6,11 @@ from armor_mav.commands.demo import fly_scripted_autopilot_demo
 from armor_mav.demo_flight import SCENARIO, run_demo
 
 
-def test_demo_flight_pid(tmp_path):
+def test_demo_flight_pid_observation_injection_scenario(tmp_path):
+    """The paper's setting, from a scenario file: only what the companion reads is spoofed."""
     lines: list[str] = []
-    (r,) = run_demo(tmp_path, controllers=("pid",), fly_for=12.0, printer=lines.append)
+    (r,) = run_demo(tmp_path, controllers=("pid",), fly_for=12.0, printer=lines.append, scenario=SCENARIO,
+                    injection="observation", goal=(20.0, 0.0, -5.0))
     assert r.exit_code == 0 and r.log.is_file() and (tmp_path / "pid.png").stat().st_size > 10_000
     w = r.summary["attacks"]
     assert len(w) == 1 and w[0]["sensor"] == "gps" and "gps drift 15 m" in w[0]["text"]
@@ -17,14 +19,17 @@ def test_demo_flight_pid(tmp_path):
     assert any(line.startswith("pid ") for line in lines) and "attack announced by the SITL" in lines[-1]
 
 
-def test_demo_flight_armor_cancels_the_spoof(tmp_path):
-    """The README's main job with the shipped ARMOR: through the same 15 m drift it raises the GPS alert and
-    ends near the goal (the PID ends about the drift's size off)."""
+def test_demo_flight_armor_arrives_through_a_spoof_of_the_autopilot_estimator(tmp_path):
+    """The README's main job with the shipped ARMOR: estimator injection, a 54 m goal, the ground station's
+    INJECT_FAILURE mid-leg. ARMOR raises the GPS alert, is at the goal when the spoof stops, and stays there
+    after it (the PID ends the spoof about its 10 m off)."""
     lines: list[str] = []
     (r,) = run_demo(tmp_path, controllers=("armor",), printer=lines.append)
     assert r.exit_code == 0 and r.log.is_file()
+    w = r.summary["attacks"]
+    assert len(w) == 1 and w[0]["sensor"] == "gps" and w[0]["end"] is not None, w  # started and ended by the GCS
     assert any(a.startswith("ARMOR: GPS spoofing suspected") for a in r.alerts), r.alerts
-    assert r.true_error_attack_end_m < 6.0 and r.true_error_end_m < 6.0, (r.true_error_attack_end_m, r.summary)
+    assert r.true_error_attack_end_m < 5.0 and r.true_error_end_m < 5.0, (r.true_error_attack_end_m, r.summary)
 
 
 def test_scripted_autopilot_demo_flies_north_and_lands():

@@ -16,7 +16,7 @@ import numpy as np
 
 from armor_mav import observation as oc
 from armor_mav.evidence import evidence_from_simulation
-from simulator.attacks import FAMILIES, AttackSchedule, ScenarioError, load_scenario, sample_attack
+from simulator.attacks import EVALUATION_ONLY, FAMILIES, AttackSchedule, ScenarioError, load_scenario, sample_attack
 from simulator.autopilot import Mode, PositionTarget
 from simulator.world import INJECTIONS, Simulation
 
@@ -99,7 +99,7 @@ class GoalReachEnv(gym.Env):
         # and only controllers that read E_t need it (evaluation sets it for them)
         self.with_evidence = False
         self.attack = parse_attack(attack)
-        self.families = tuple(families or FAMILIES)
+        self.families = tuple(families or (f for f in FAMILIES if f not in EVALUATION_ONLY))
         self.p_no_attack = 1.0 / (len(self.families) + 1) if p_no_attack is None else p_no_attack
         self.injection = injection
         self.airframe = airframe

@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--goal", help="goal N,E,D in local NED metres (D negative is up), default 0,0,-5")
     g.add_argument("--mission", help="TOML or JSON file: waypoints = [[N,E,D], ...], optional acceptance_radius")
     p.add_argument("--takeoff", type=float, metavar="ALT", help="arm and take off to ALT metres first")
+    p.add_argument("--carrot", type=float, metavar="M",
+                   help="fly far goals behind a lookahead carrot M metres ahead (armor_mav/carrot.py): the learned "
+                        "controllers were trained on goals 5-20 m away; default off")
     p.add_argument("--rate", type=float, default=None, metavar="HZ",
                    help="control rate (default 30, the contract's); learned controllers step only at 30 Hz, "
                         "pid flies at 2-200 Hz")
@@ -144,6 +147,12 @@ def run(args: argparse.Namespace) -> int:
                              f"{fence.fence_radius:g} m, altitude {fence.fence_min_alt:g}-{fence.fence_max_alt:g} m; "
                              "D is negative up)")
     ctrl = load(args.controller, args.weights_dir)
+    if args.carrot is not None:
+        if not (math.isfinite(args.carrot) and args.carrot > 0):
+            raise ValueError(f"--carrot {args.carrot} must be a positive number of metres")
+        from armor_mav.carrot import Carrot
+
+        ctrl = Carrot(ctrl, args.carrot, min(5.0, args.carrot / 3.0))
     if not 0.0 < args.alert_threshold <= 1.0:
         raise ValueError(f"--alert-threshold {args.alert_threshold} out of range (0..1]")
     if args.fly_for is not None and args.fly_for <= 0:

@@ -1,8 +1,10 @@
 """``armor-mav demo``: the README's main job.
 
-By default: start ``armor-mav sitl`` with a GPS-spoofing scenario, fly the shipped ARMOR
-through it with ``armor-mav connect``, then the plain PID under the same attack, and print
-both outcomes; the MCAP logs and replay PNGs stay in ``--out``. ``--scripted`` flies the
+By default: start ``armor-mav sitl`` in estimator injection (the spoof fools the autopilot's own
+estimator, as a real GPS spoofer does), fly the shipped ARMOR to a goal about 54 m away with
+``armor-mav connect`` while a scripted ground station spoofs GPS mid-leg with MAV_CMD_INJECT_FAILURE
+and later ends it, then the plain PID through the same attack, and print both outcomes
+(:mod:`armor_mav.demo_flight`); the MCAP logs and replay PNGs stay in ``--out``. ``--scripted`` flies the
 emulated autopilot alone in-process (no MAVLink, no learned controller).
 """
 
@@ -16,52 +18,56 @@ from armor_mav import __version__
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    d = sub.add_parser("demo", help="ARMOR vs PID through a GPS-spoofing SITL flight (or --scripted)")
+    d = sub.add_parser("demo", help="ARMOR vs PID through a GPS spoof of the autopilot's estimator (or --scripted)")
     d.add_argument("--out", default="logs/demo", help="where the flight logs and plots go (default logs/demo)")
     d.add_argument("--controllers", default="armor,pid", help="comma-separated, flown in this order")
-    d.add_argument("--fly-for", type=float, default=35.0, help="seconds in control per flight")
+    d.add_argument("--fly-for", type=float, default=None, help="seconds in control per flight (default 60)")
     d.add_argument("--scripted", action="store_true",
                    help="instead: a scripted in-process flight of the emulated autopilot")
-    d.add_argument("--scenario", help="attack scenario TOML, times relative to arming (default: "
+    d.add_argument("--scenario", help="attack scenario TOML played by the SITL, times relative to arming, instead "
+                                      "of the ground station's failure injection (e.g. "
                                       "simulator/scenarios/gps_drift.toml; --scripted: none)")
     d.add_argument("--weights-dir", help="learned controllers' weights (default: the package's)")
     d.add_argument("--airframe", default="x500", help="--scripted: airframe")
     d.add_argument("--seed", type=int, default=0, help="--scripted: seed")
     d.add_argument("--injection", choices=("estimator", "observation"), default=None,
-                   help="where attacks act: the SITL flight defaults to observation (what the companion reads is "
-                        "spoofed, ARMOR's training setting), --scripted to estimator")
+                   help="where attacks act (default estimator: the autopilot's own estimator is spoofed; observation: "
+                        "only what the companion reads, the paper's setting)")
     d.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.scripted:
         return _scripted(args)
-    from armor_mav.demo_flight import SCENARIO, run_demo
+    from armor_mav.demo_flight import FLY_FOR_S, run_demo
     from armor_mav.launcher import LaunchError
 
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     if not names:
         raise ValueError("--controllers needs at least one name")
-    scenario = args.scenario or SCENARIO
-    check_before_flying(names, args.weights_dir, scenario)
+    fly_for = FLY_FOR_S if args.fly_for is None else args.fly_for
+    if not fly_for > 0:
+        raise ValueError(f"--fly-for {args.fly_for} must be positive")
+    check_before_flying(names, args.weights_dir, args.scenario)
     print(f"armor-mav {__version__} demo: GPS spoofing in the SITL, controllers {', '.join(names)}")
     try:
-        run_demo(args.out, controllers=names, weights_dir=args.weights_dir, fly_for=args.fly_for,
-                 injection=args.injection or "observation", scenario=scenario)
+        run_demo(args.out, controllers=names, weights_dir=args.weights_dir, fly_for=fly_for,
+                 injection=args.injection or "estimator", scenario=args.scenario)
     except LaunchError as e:
         print(f"armor-mav: error: demo flight failed: {e}", file=sys.stderr)
         return 1
     return 0
 
 
-def check_before_flying(names: list[str], weights_dir: str | None, scenario: str | Path) -> None:
+def check_before_flying(names: list[str], weights_dir: str | None, scenario: str | Path | None) -> None:
     """Load every controller and the scenario as the flights will: ValueError (one line) before anything flies."""
     from armor_mav.daemon.controller_adapter import load
     from simulator.attacks import load_scenario
 
-    if not Path(scenario).is_file():
-        raise ValueError(f"no such scenario file: {scenario}")
-    load_scenario(scenario)  # ScenarioError is a ValueError naming the file and the attack
+    if scenario is not None:
+        if not Path(scenario).is_file():
+            raise ValueError(f"no such scenario file: {scenario}")
+        load_scenario(scenario)  # ScenarioError is a ValueError naming the file and the attack
     for name in names:
         load(name, weights_dir)
 
