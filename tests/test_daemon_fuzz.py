@@ -170,10 +170,7 @@ def test_one_odd_heartbeat_changes_no_mode():
     """A mode change is believed only when two heartbeats in a row show it; alternating modes are never believed."""
     from test_daemon_trust import _found, _msg
 
-    from armor_mav.daemon.vehicle_state import MODE_HEARTBEATS
-
-    st = _found()
-    st.mode_heartbeats = MODE_HEARTBEATS
+    st = _found()  # the default VehicleState: one forged heartbeat must not change the believed mode anywhere
 
     def hb(custom_mode: int) -> None:
         assert st.update(_msg(mavlink.MAVLink_heartbeat_message(QUAD, PX4_AP, 0, custom_mode, STATE_ACTIVE, 3)))
@@ -198,11 +195,9 @@ def test_a_takeover_during_the_offboard_confirmation_is_yielded_to_not_fought():
     from test_daemon_mission import HOLD, OFFBOARD, _ack, _heartbeat, _mission
 
     from armor_mav.daemon.phases import EXIT_YIELDED, YIELDED, Stop
-    from armor_mav.daemon.vehicle_state import MODE_HEARTBEATS
 
     async def main():
         m, state, waits, tx, host = _mission()
-        state.mode_heartbeats = MODE_HEARTBEATS
         waits.start()
         _heartbeat(state, m, HOLD)
         m.offboard_engaged = True

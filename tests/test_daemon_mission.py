@@ -143,15 +143,18 @@ def test_set_mode_counts_only_when_a_heartbeat_shows_it_then_a_pilot_takeover_yi
         m.offboard_engaged = True
         loop = asyncio.get_running_loop()
         loop.call_later(0.02, m.on_ack, _ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED))
-        loop.call_later(0.10, _heartbeat, state, m, OFFBOARD)
+        loop.call_later(0.10, _heartbeat, state, m, OFFBOARD)  # shown once: not believed yet
+        loop.call_later(0.20, _heartbeat, state, m, OFFBOARD)  # twice in a row: believed
         t = time.monotonic()
         assert await m.set_mode("offboard", 5.0)
         took = time.monotonic() - t
         cmds = [c for c in tx.sent if c.command == mavlink.MAV_CMD_DO_SET_MODE]
         assert len(cmds) == 1 and (cmds[0].param2, cmds[0].param3) == (6.0, 0.0)
-        assert m.offboard_confirmed and 0.09 < took < 1.0
+        assert m.offboard_confirmed and 0.19 < took < 1.0
         host.phase = ACTIVE
-        _heartbeat(state, m, HOLD)  # someone else switched to HOLD
+        _heartbeat(state, m, HOLD)  # someone else switched to HOLD: one heartbeat is not believed
+        assert host.phase == ACTIVE and not tx.texts and waits.stop_request is None
+        _heartbeat(state, m, HOLD)
         assert host.phase == YIELDED and tx.texts == [("ARMOR: yielding, mode is HOLD", "warning")]
         assert waits.stop_request == (EXIT_YIELDED, "yielded to the pilot (mode HOLD)")
 

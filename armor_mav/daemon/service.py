@@ -46,7 +46,7 @@ from armor_mav.daemon.records import StateRecord
 from armor_mav.daemon.sender import Sender
 from armor_mav.daemon.tick import ControlTick, TickTrigger
 from armor_mav.daemon.timesync import TimeSync
-from armor_mav.daemon.vehicle_state import MODE_HEARTBEATS, TRUTH_MESSAGES, VehicleState, decode_truth
+from armor_mav.daemon.vehicle_state import TRUTH_MESSAGES, VehicleState, decode_truth
 from armor_mav.daemon.waiting import Waits
 from armor_mav.flightlog import FlightLog
 
@@ -61,7 +61,7 @@ class Daemon:
         self.t0 = time.monotonic()
         self.phase = DISCOVER
         self.link = MavlinkConnection(cfg.url)
-        self.state = VehicleState(mode_heartbeats=MODE_HEARTBEATS)
+        self.state = VehicleState()
         self.recorder = FlightRecorder(self.say, cfg.log_max_bytes)
         self.tx = Sender(self.link, lambda: self.state.sysid or 1, self.say, self.recorder)
         self.recorder.on_failure = lambda: self.tx.statustext(LOGGING_STOPPED, "warning")

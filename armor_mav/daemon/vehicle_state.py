@@ -1,8 +1,8 @@
 """What the daemon knows about the vehicle, updated from the autopilot's messages by :meth:`VehicleState.update`.
 
-A flight-mode change is believed only once ``mode_heartbeats`` heartbeats in a row show it (the
-daemon asks for ``MODE_HEARTBEATS``; the first heartbeat's mode is taken as it is): one odd heartbeat
-can then neither make the daemon yield nor confirm a mode it asked for. Autopilots send a heartbeat
+A flight-mode change is believed only once ``mode_heartbeats`` (``MODE_HEARTBEATS``) heartbeats in a row
+show it (the first heartbeat's mode is taken as it is): one odd heartbeat can neither make the daemon
+yield nor confirm a mode it asked for. Autopilots send a heartbeat
 at once on a mode change and then at 1 Hz, so a change is believed up to a heartbeat period after it.
 """
 
@@ -79,7 +79,7 @@ class VehicleState:
     mode: str = ""  # the flight mode believed: shown by two heartbeats in a row
     mode_before: str = ""  # the mode believed before the last heartbeat
     custom_mode: int = 0  # of ``mode``
-    mode_heartbeats: int = 1  # heartbeats in a row that must show a new mode (1: the first is believed)
+    mode_heartbeats: int = MODE_HEARTBEATS  # heartbeats in a row that must show a new mode
     mode_pending: str = ""  # a new mode the last heartbeats showed, not believed yet
     mode_pending_run: int = 0  # how many heartbeats in a row showed it
     modes_unconfirmed: int = 0  # heartbeats whose mode was not (yet) believed
