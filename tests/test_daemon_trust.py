@@ -99,3 +99,58 @@ def test_forged_stream_neither_steers_nor_ends_nor_takes_over_the_flight(tmp_pat
     assert max(m.data["t_boot"] for m in ticks) < 1000  # never the forged clock
     truth = fd.on("/sim/ground_truth")[-1].data["pos"]
     assert abs(truth[0] - 6.0) < 1.5 and abs(truth[1]) < 1.5  # flew to the goal, not towards x = -80
+
+
+def test_a_restarted_sequence_with_a_mode_change_is_a_reboot_not_a_takeover():
+    """The rebooted autopilot's first frames (sequence from 0, boot mode HOLD) end the flight as a reboot."""
+    import asyncio
+
+    from test_daemon_mission import HOLD, OFFBOARD, _mission
+
+    from armor_mav.daemon.phases import ACTIVE, EXIT_REBOOTED, REBOOTED
+
+    async def main():
+        m, state, waits, tx, host = _mission()
+        waits.start()
+
+        def heartbeat(seq: int, custom_mode: int) -> None:
+            mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+            mav.seq = seq
+            hb = mav.heartbeat_encode(QUAD, PX4_AP, 1, custom_mode, STATE_ACTIVE)
+            hb.pack(mav)
+            assert state.update(hb)
+            m.on_heartbeat()
+
+        heartbeat(120, OFFBOARD)
+        heartbeat(150, OFFBOARD)
+        m.offboard_engaged, m.requested_mode, m.offboard_confirmed, host.phase = True, "OFFBOARD", True, ACTIVE
+        heartbeat(0, HOLD)  # a new boot: the sequence starts again, two heartbeats in the boot mode
+        heartbeat(1, HOLD)
+        assert state.seq_restarts == 1 and host.phase == REBOOTED
+        assert waits.stop_request[0] == EXIT_REBOOTED and "autopilot rebooted" in waits.stop_request[1]
+        assert tx.texts == [("ARMOR: autopilot rebooted, stopping", "warning")]
+
+    asyncio.run(main())
+
+
+def test_sitl_restarted_on_the_same_port_is_reported_as_a_reboot(tmp_path):
+    """A real SITL process stopped and started again on the same ports while the daemon flies: exit 6, not 4."""
+    import time
+
+    sitl = Sitl(tmp_path / "sitl.log", "--truth-on-companion", "--seed", "3")  # real time: the flight lasts
+    try:
+        d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "4", "--goal=6,0,-4", "--fly-for", "60")
+        deadline = time.monotonic() + 60
+        while "confirmed by heartbeat" not in d.text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)
+        sitl.stop()
+        sitl.start()  # the same command line: the same ports
+        rc = d.wait(60)
+    finally:
+        sitl.stop()
+    out = d.text()
+    assert rc == 6, out
+    assert "autopilot rebooted" in out and "yield" not in out
+    result = read_flight(d.mcap()).metadata["result"]
+    assert result["exit_code"] == 6 and result["seq_restarts"] >= 1

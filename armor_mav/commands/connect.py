@@ -16,7 +16,8 @@ exit status: 0 mission done / stopped by Ctrl-C or SIGTERM (vehicle handed back 
 with --land-at-end), 1 internal error, 2 bad input or refused to start, 3 link lost (the
 autopilot's offboard-loss failsafe takes over), 4 yielded to a pilot who changed the mode,
 5 as 0 but the flight log failed on the way (disk full, I/O error: logging stopped, the flight
-went on, STATUSTEXT "ARMOR: logging stopped").
+went on, STATUSTEXT "ARMOR: logging stopped"), 6 the autopilot rebooted (its frame sequence or
+clock started again: the daemon stopped commanding, nothing handed back).
 """
 
 

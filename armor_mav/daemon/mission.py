@@ -92,12 +92,23 @@ class Mission:
             self._away_run = 0 if st.shown_mode == offboard else self._away_run + 1
         if self.offboard_engaged and st.mode == offboard and self.requested_mode == offboard:
             self.offboard_confirmed = True
-        released = self.host.phase in (ph.HANDBACK, ph.DONE, ph.YIELDED)
+        released = self.host.phase in (ph.HANDBACK, ph.DONE, ph.YIELDED, ph.REBOOTED)
         # once OFFBOARD was shown (even before it was believed), another mode held as long as a change must be
-        # is someone else's (pilot, GCS, the autopilot's failsafe)
+        # is someone else's (pilot, GCS, the autopilot's failsafe), unless the autopilot just rebooted
         away = self._away_run >= st.mode_heartbeats and st.shown_mode != offboard
         if (self.offboard_confirmed and st.mode != offboard or away) and not released:
-            self.yield_to(st.shown_mode if away else st.mode)
+            if st.reboot_suspected():
+                self.rebooted(st.reboot_sign)
+            else:
+                self.yield_to(st.shown_mode if away else st.mode)
+
+    def rebooted(self, sign: str) -> None:
+        """The autopilot restarted under us: stop commanding now; nothing to hand back."""
+        if self.host.phase in (ph.DONE, ph.YIELDED, ph.REBOOTED):
+            return
+        self.host.set_phase(ph.REBOOTED, sign)
+        self.tx.statustext("ARMOR: autopilot rebooted, stopping", "warning")
+        self.waits.request_stop(ph.EXIT_REBOOTED, f"autopilot rebooted ({sign})")
 
     def yield_to(self, mode: str) -> None:
         """Someone else took over: stop commanding now."""
@@ -300,7 +311,7 @@ class Mission:
         """Leave the vehicle in HOLD / LOITER (else BRAKE), or LAND; the service streams hold setpoints until the
         mode changed."""
         st = self.state
-        if not self.offboard_engaged or self.host.phase == ph.YIELDED or \
+        if not self.offboard_engaged or self.host.phase in (ph.YIELDED, ph.REBOOTED) or \
                 st.heartbeat_age() > self.cfg.heartbeat_timeout_s:
             return
         shown = self.offboard_confirmed or self.offboard_shown

@@ -30,6 +30,7 @@ from armor_mav.daemon.guard import HoldGuard, Watchdog
 from armor_mav.daemon.mission import Mission
 from armor_mav.daemon.phases import (
     ACTIVE,
+    COMMANDING_PHASES,
     DISCOVER,
     DONE,
     EXIT_ERROR,
@@ -151,8 +152,11 @@ class Daemon:
         st = self.state
         if mtype == "HEARTBEAT" and st.sysid is None and st.discover(m, self.cfg.sysid):
             self._on_discovered(m)
+        restarts = st.clock_restarts
         if not st.update(m):
             return
+        if st.clock_restarts > restarts and self.phase in COMMANDING_PHASES:  # the clock began again: a reboot
+            self.mission.rebooted(st.reboot_sign or "its clock started again")
         handler = self._handlers.get(mtype)
         if handler is not None:
             handler(m)
@@ -325,7 +329,8 @@ class Daemon:
                         "guard_holds": self.guard.holds, "telemetry_holds": self.guard.telemetry_holds,
                         "bad_packets": self.link.bad_packets, "signing_rejected": self.link.signing_rejected,
                         "wrong_sender": self.state.wrong_sender, "clock_refused": self.state.clock_refused,
-                        "clock_restarts": self.state.clock_restarts, "modes_unconfirmed": self.state.modes_unconfirmed,
+                        "clock_restarts": self.state.clock_restarts,
+                        "seq_restarts": self.state.seq_restarts, "modes_unconfirmed": self.state.modes_unconfirmed,
                         "stranger_datagrams": self.link.stranger_datagrams,
                         "strangers_dropped": self.link.strangers_dropped,
                         "log": str(self.recorder.paths[0]) if self.recorder.paths else None}

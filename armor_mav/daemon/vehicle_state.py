@@ -4,6 +4,10 @@ A flight-mode change is believed only once ``mode_heartbeats`` (``MODE_HEARTBEAT
 show it (the first heartbeat's mode is taken as it is): one odd heartbeat can neither make the daemon
 yield nor confirm a mode it asked for. Autopilots send a heartbeat
 at once on a mode change and then at 1 Hz, so a change is believed up to a heartbeat period after it.
+
+An autopilot reboot shows as its frame sequence starting again and its clock going back; each such
+sign is kept for ``REBOOT_SIGN_S`` (:meth:`VehicleState.reboot_suspected`), so that a mode change
+that comes with one (the rebooted autopilot's boot mode) is reported as the reboot it is.
 """
 
 from __future__ import annotations
@@ -34,6 +38,9 @@ HIGHRES_MAG = mavlink.HIGHRES_IMU_UPDATED_XMAG | mavlink.HIGHRES_IMU_UPDATED_YMA
 STATUSTEXT_LEN = 50  # chars in one STATUSTEXT
 MAX_OPEN_TEXTS = 8  # chunked texts kept while waiting for their last chunk
 MODE_HEARTBEATS = 2  # heartbeats in a row that must show a new flight mode before the daemon believes it
+REBOOT_SIGN_S = 5.0  # a sign of an autopilot reboot counts this long
+SEQ_RESTART_BELOW = 8  # a frame sequence number this low ...
+SEQ_RESTART_GAP = 32  # ... that skips more frames than this (mod 256) is a sequence starting again
 MAX_STAMP_AGE_S = 60.0  # a sensor stamp further from the tick than this is on another clock: use arrival times
 
 
@@ -52,6 +59,7 @@ class ClockGate:
     resync_after: int = 30
     last_ms: int | None = None
     refused: int = 0
+    went_back: int = 0  # refused stamps earlier than the last accepted one
     restarts: int = 0
     _candidate_ms: int | None = None
     _candidate_run: int = 0
@@ -61,6 +69,7 @@ class ClockGate:
             self.last_ms, self._candidate_ms, self._candidate_run = t_ms, None, 0
             return True
         self.refused += 1
+        self.went_back += t_ms < self.last_ms
         in_line = self._candidate_ms is not None and 0 <= t_ms - self._candidate_ms <= self.max_jump_ms
         self._candidate_run = self._candidate_run + 1 if in_line else 1
         self._candidate_ms = t_ms
@@ -95,6 +104,10 @@ class VehicleState:
     heartbeats: int = 0
     peer: Any = None  # the address the autopilot's first heartbeat came from (UDP server links)
     wrong_sender: int = 0  # messages in the autopilot's name from another address, refused
+    seq_restarts: int = 0  # times the autopilot's frame sequence started again
+    reboot_sign: str = ""  # the latest sign of an autopilot reboot
+    reboot_sign_at: float = -math.inf  # when it was seen (monotonic s)
+    _seq: int | None = None  # the autopilot's last frame sequence number
     clocks: dict[str, ClockGate] = field(default_factory=lambda: {t: ClockGate() for t in CLOCKED})
     sensors: dict[str, tuple[Any, float]] = field(default_factory=dict)  # E_t's messages: (latest, arrival s)
     texts: int = 0  # STATUSTEXTs received from the autopilot, chunks joined
@@ -121,6 +134,23 @@ class VehicleState:
         """Times the autopilot's clock was seen to start again (a reboot)."""
         return max(g.restarts for g in self.clocks.values())
 
+    def reboot_suspected(self, within_s: float = REBOOT_SIGN_S) -> bool:
+        """A sign of an autopilot reboot (sequence or clock starting again) came within the last ``within_s``."""
+        return time.monotonic() - self.reboot_sign_at <= within_s
+
+    def _reboot_signs(self, msg: Any, gate: ClockGate | None, went_back: int) -> None:
+        """Note the frame sequence starting again, or a clocked stamp that went back."""
+        seq = msg.get_seq()
+        if self._seq is not None and seq < SEQ_RESTART_BELOW and (seq - self._seq) % 256 > SEQ_RESTART_GAP:
+            self.seq_restarts += 1
+            self._sign(f"frame sequence started again ({self._seq} -> {seq})")
+        self._seq = seq
+        if gate is not None and gate.went_back > went_back:
+            self._sign(f"{msg.get_type()} time_boot_ms went back to {int(msg.time_boot_ms)} ms")
+
+    def _sign(self, what: str) -> None:
+        self.reboot_sign, self.reboot_sign_at = what, time.monotonic()
+
     def discover(self, hb: Any, want_sysid: int | None = None) -> bool:
         """Adopt the first autopilot heartbeat (compid 1, PX4 or ArduPilot, of ``want_sysid`` if given)."""
         if self.sysid is not None or hb.get_srcComponent() != AUTOPILOT_COMP_ID:
@@ -141,7 +171,10 @@ class VehicleState:
             return False
         mtype = msg.get_type()
         gate = self.clocks.get(mtype)
-        if gate is not None and not gate.accept(int(msg.time_boot_ms)):
+        went_back = gate.went_back if gate is not None else 0
+        accepted = gate is None or gate.accept(int(msg.time_boot_ms))
+        self._reboot_signs(msg, gate, went_back)
+        if not accepted:
             return False
         if mtype == "LOCAL_POSITION_NED":
             self.local, self.local_rx = msg, time.perf_counter()
