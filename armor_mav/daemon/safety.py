@@ -3,8 +3,9 @@
 Every tick the controller's setpoint is checked; when a check fails the vehicle is given
 a *hold* setpoint (the last accepted setpoint, or where it is when there is none) and the
 reason is reported once as a STATUSTEXT. Checks: non-finite numbers, stale telemetry, a
-late controller, the geofence (a cylinder around the local origin) and a setpoint jump
-larger than ``max_jump`` between ticks. A jump hold lasts at most ``jump_hold_s``; after
+late controller, the geofence (a cylinder around the local origin) for the setpoint and, when
+the caller passes one, a breach only the sensor evidence shows (:mod:`.fence_evidence`), and a
+setpoint jump larger than ``max_jump`` between ticks. A jump hold lasts at most ``jump_hold_s``; after
 that the new setpoint is accepted as the new reference (the estimate itself may have moved).
 """
 
@@ -66,8 +67,9 @@ class SafetyLayer:
         return np.zeros(3)
 
     def check(self, setpoint: np.ndarray, obs: np.ndarray, position: np.ndarray, telemetry_age_s: float,
-              compute_s: float, now_s: float) -> SafetyVerdict:
-        """Accept ``setpoint`` or return a hold with the first failed check's reason."""
+              compute_s: float, now_s: float, evidence_breach: str = "") -> SafetyVerdict:
+        """Accept ``setpoint`` or return a hold with the first failed check's reason (``evidence_breach``: why
+        the sensor evidence puts the vehicle outside the fence, empty if it does not)."""
         sp = np.asarray(setpoint, dtype=float)
         reason = ""
         if not (np.all(np.isfinite(sp)) and np.all(np.isfinite(obs)) and np.all(np.isfinite(position))):
@@ -78,6 +80,8 @@ class SafetyLayer:
             reason = f"controller late ({compute_s * 1e3:.0f} ms)"
         elif not self.inside_fence(sp):
             reason = "setpoint outside geofence"
+        elif evidence_breach:
+            reason = evidence_breach
         elif self.last_sent is not None and float(np.linalg.norm(sp - self.last_sent)) > self.cfg.max_jump:
             if self._jump_since is None:
                 self._jump_since = now_s

@@ -8,7 +8,8 @@ whether to stop. :class:`TickTrigger` says when a tick is due. Per-tick timings 
 :class:`TickStats`, whose memory does not grow with the flight.
 
 E_t (the sensor evidence) comes from an ``evidence(t_s)`` callable: before the controller for one that
-reads it (``needs_evidence``), otherwise after the setpoint is out, for the tick record only.
+reads it (``needs_evidence``), otherwise after the setpoint is out, for the tick record and the
+evidence geofence (:mod:`.fence_evidence`), whose verdict the next tick's safety check applies.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import numpy as np
 from armor_mav.daemon.alerts import Alert, AttackDetector
 from armor_mav.daemon.config import DaemonConfig
 from armor_mav.daemon.controller_adapter import plain_info
+from armor_mav.daemon.fence_evidence import EvidenceFence
 from armor_mav.daemon.phases import EXIT_ERROR, EXIT_OK
 from armor_mav.daemon.records import AlertRecord, Record, SafetyRecord, TickRecord
 from armor_mav.daemon.safety import SafetyLayer, SafetyVerdict
@@ -161,6 +163,7 @@ class ControlTick:
             controller.set_rate(cfg.rate_hz)
         self.cfg = cfg
         self.safety = SafetyLayer(cfg.safety)
+        self.fence = EvidenceFence(cfg.safety, cfg.rate_hz)
         self.detector = AttackDetector(cfg.alerts)
         self.wp = 0
         self.ticks = 0
@@ -203,6 +206,7 @@ class ControlTick:
         reset = self._reset_pending
         if reset:
             self.ctrl.reset()
+            self.fence.reset()
             self._reset_pending = False
         if att is None:
             obs = np.full(OBS_DIM, np.nan, dtype=np.float32)
@@ -225,7 +229,7 @@ class ControlTick:
             action, info, error = np.full(3, np.nan), {}, f"{type(e).__name__}: {e}"
         compute_s = time.perf_counter() - c0
         sp = setpoint_from_action(pos, action) if np.all(np.isfinite(action)) else np.full(3, np.nan)
-        verdict = self.safety.check(sp, obs, pos, att_age, compute_s, t_s)
+        verdict = self.safety.check(sp, obs, pos, att_age, compute_s, t_s, self.fence.reason)
         return Decision(t_s, pos, goal, obs, reset, action, info, error, compute_s, sp, verdict, evidence)
 
     def conclude(self, d: Decision, latency_us: float) -> TickOutcome:
@@ -256,6 +260,7 @@ class ControlTick:
             d.evidence = self._evidence(d.t_s)
         if d.evidence is not None:
             info["evidence"] = d.evidence.tolist()  # logged beside the controller's info (TickRecord.INFO_SCHEMA)
+        self.fence.update(d.pos, d.obs, d.evidence)
         record = TickRecord(self.ticks, d.t_s, self.wp, d.goal.tolist(), d.pos.tolist(), d.obs.tolist(), d.reset,
                             d.action.tolist(), d.setpoint.tolist(), v.setpoint.tolist(), v.ok, v.reason,
                             d.compute_s * 1e6, latency_us, sorted(self.detector.active), info)
