@@ -6,7 +6,8 @@ time in control), both through :mod:`armor_mav.launcher`, then read the flight l
 use the same seed and scenario, so the only difference is the controller. By default the SITL
 spoofs what the companion reads (``--injection observation``, the setting ARMOR is trained in);
 ``estimator`` spoofs the autopilot's own estimator as well, as a real GPS spoofer would. Everything
-a user would run by hand, as subprocesses over real UDP; the logs and a replay PNG stay in ``out_dir``.
+a user would run by hand, as subprocesses over real UDP; the logs, a replay PNG per flight and one
+figure comparing the controllers on the attack (``comparison.png``) stay in ``out_dir``.
 """
 
 from __future__ import annotations
@@ -17,11 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from armor_mav import replay
+from armor_mav import replay, replay_plot
 from armor_mav.launcher import SitlProcess, run_connect
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "simulator" / "scenarios" / "gps_drift.toml"
+COMPARISON_PNG = "comparison.png"
 
 
 @dataclass
@@ -68,7 +70,8 @@ def fly_demo_flight(controller: str, out_dir: Path, goal=(20.0, 0.0, -5.0), take
 def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), weights_dir: str | None = None,
              fly_for: float = 35.0, printer=print, injection: str = "observation",
              scenario: str | Path = SCENARIO) -> list[DemoResult]:
-    """Fly each controller through the GPS scenario, print the comparison, write a PNG per flight."""
+    """Fly each controller through the GPS scenario, print the comparison, write a PNG per flight and
+    :data:`COMPARISON_PNG` (true distance to goal per controller)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = []
@@ -78,7 +81,7 @@ def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), we
                 f"{fly_for:g} s in control) ...")
         r = fly_demo_flight(name, out, fly_for=fly_for, scenario=Path(scenario), weights_dir=weights_dir,
                             injection=injection)
-        png = replay.plot(replay.load(r.log), out / f"{name}.png")
+        png = replay_plot.plot(replay.load(r.log), out / f"{name}.png")
         printer(f"  done in {time.monotonic() - t0:.0f} s: log {r.log}, plot {png}")
         results.append(r)
     printer("")
@@ -89,6 +92,10 @@ def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), we
         arrived = "yes" if r.true_error_attack_end_m < 5.0 and r.true_error_end_m < 5.0 else "no"
         printer(f"{r.controller:12s}{r.true_error_end_m:18.2f} m{r.true_error_attack_end_m:18.2f} m"
                 f"{r.worst_true_error_attack_m:20.2f} m{arrived:>15s}  {alerts}")
+    png = replay_plot.compare([replay.load(r.log) for r in results], out / COMPARISON_PNG,
+                              f"{', '.join(r.controller for r in results)} on the same attack "
+                              f"({Path(scenario).name}, {injection} injection)")
+    printer(f"comparison plot {png}")
     a = results[0].summary["attacks"]
     if a:
         end = f"{a[0]['end']:.1f} s" if a[0]["end"] is not None else "still on at the end"

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import struct
 import time
 from collections.abc import Iterator
@@ -138,14 +139,16 @@ def quat_enu_flu(roll: float, pitch: float, yaw: float) -> dict:
             "y": cr * sp * cy + sr * cp * sy, "z": cr * cp * sy - sr * sp * cy}
 
 
-def flight_filename(sysid: int, t: float | None = None) -> str:
-    """``armor-20261212T160000Z-sys1.mcap``: UTC start time and the autopilot's system id."""
-    return time.strftime("armor-%Y%m%dT%H%M%SZ", time.gmtime(time.time() if t is None else t)) + f"-sys{sysid}.mcap"
+def flight_filename(sysid: int, controller: str | None = None, t: float | None = None) -> str:
+    """``pid-20261212T160000Z-sys1.mcap``: the controller that flew (``flight`` without one), UTC start time and
+    the autopilot's system id."""
+    who = re.sub(r"[^A-Za-z0-9_.-]+", "_", controller or "flight").strip("._") or "flight"
+    return who + time.strftime("-%Y%m%dT%H%M%SZ", time.gmtime(time.time() if t is None else t)) + f"-sys{sysid}.mcap"
 
 
-def new_flight_path(log_dir: str | Path, sysid: int) -> Path:
+def new_flight_path(log_dir: str | Path, sysid: int, controller: str | None = None) -> Path:
     """A path for a new flight in ``log_dir`` that no file has yet (``-1``, ``-2`` ... appended if needed)."""
-    name = flight_filename(sysid)
+    name = flight_filename(sysid, controller)
     path, n = Path(log_dir) / name, 1
     while path.exists():
         path = Path(log_dir) / name.replace(".mcap", f"-{n}.mcap")

@@ -214,12 +214,12 @@ def rerun(fl: Flight, controller: Any) -> dict[str, Any]:
             "max_abs_diff": float(diff.max()) if diff.size else 0.0,
             "mismatched_ticks": int(np.sum(np.any(np.abs(actions - fl.action) > 0, axis=1) & np.all(both, axis=1))),
             "compared": bool(np.any(np.isfinite(fl.action))), "actions": actions,
-            "attack_probs": _info_column(infos, "attack_probs", len(ATTACK_CLASSES)),
-            "sigma": _info_column(infos, "sigma", None), "offset": _info_column(infos, "offset", 3),
-            "recon": _info_column(infos, "recon", None)}
+            "attack_probs": info_column(infos, "attack_probs", len(ATTACK_CLASSES)),
+            "sigma": info_column(infos, "sigma", None), "offset": info_column(infos, "offset", 3),
+            "recon": info_column(infos, "recon", None)}
 
 
-def _info_column(infos: list[dict[str, Any]], key: str, width: int | None) -> np.ndarray | None:
+def info_column(infos: list[dict[str, Any]], key: str, width: int | None) -> np.ndarray | None:
     """One info key over the ticks as an (n, width) array (NaN where a tick lacks it); None if no tick has it."""
     rows = [info.get(key) for info in infos]
     if all(r is None for r in rows):
@@ -249,60 +249,6 @@ def false_alert_rate(fl: Flight, alerts_: list[dict[str, Any]]) -> dict[str, Any
     return {"flight_hours": hours, "attack_alerts": n_attack, "uncertainty_alerts": n_sigma,
             "attack_alerts_per_hour": n_attack / hours if hours > 0 else None,
             "uncertainty_alerts_per_hour": n_sigma / hours if hours > 0 else None}
-
-
-def plot(fl: Flight, png: str | Path, title: str | None = None, windows: list[dict] | None = None) -> Path:
-    """Top view (estimated vs true), altitude, attack probabilities and sigma over time; ``windows`` (default:
-    the ones the SITL announced) are shaded."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(2, 2, figsize=(12, 8))
-    top, alt, probs, sig = ax[0, 0], ax[0, 1], ax[1, 0], ax[1, 1]
-    top.plot(fl.pos[:, 1], fl.pos[:, 0], label="estimated")
-    if len(fl.truth_pos):
-        top.plot(fl.truth_pos[:, 1], fl.truth_pos[:, 0], label="true", alpha=0.8)
-        alt.plot(fl.truth_t, -fl.truth_pos[:, 2], label="true", alpha=0.8)
-    if len(fl.goal):
-        g = fl.goal[-1]
-        top.plot([g[1]], [g[0]], "r*", markersize=14, label="goal")
-    top.set(xlabel="east (m)", ylabel="north (m)", title="top view")
-    top.axis("equal")
-    top.legend()
-    alt.plot(fl.t, -fl.pos[:, 2], label="estimated")
-    alt.set(xlabel="t (s)", ylabel="altitude (m)", title="altitude")
-    alt.legend()
-    windows = attack_windows(fl) if windows is None else windows
-    for a in (alt, probs, sig):
-        for w in windows:
-            a.axvspan(w["start"], w["end"] if w["end"] is not None else (fl.t[-1] if len(fl.t) else w["start"]),
-                      color="red", alpha=0.12)
-    p = [r.get("attack_probs") for r in fl.ticks]
-    if any(v is not None for v in p):
-        arr = np.array([_arr(v) if v is not None else np.full(len(ATTACK_CLASSES), np.nan) for v in p])
-        for j, name in enumerate(ATTACK_CLASSES[1:], start=1):
-            probs.plot(fl.t, arr[:, j], label=name)
-        probs.legend(fontsize=8)
-    else:
-        probs.text(0.5, 0.5, "no attack head (controller without encoder)", ha="center", transform=probs.transAxes)
-    for a in alerts(fl):
-        if a.get("event") == "suspected":
-            probs.axvline(a["t_boot"], color="k", ls="--", lw=0.8)
-    probs.set(xlabel="t (s)", ylabel="p", ylim=(-0.05, 1.05), title="attack probabilities (shaded: announced)")
-    s = [r.get("sigma") for r in fl.ticks]
-    if any(v is not None for v in s):
-        sig.plot(fl.t, [float(np.nanmean(_arr(v))) if v is not None else np.nan for v in s])
-    else:
-        sig.text(0.5, 0.5, "no latent sigma", ha="center", transform=sig.transAxes)
-    sig.set(xlabel="t (s)", ylabel="mean sigma", title="latent sigma")
-    fig.suptitle(title or f"{fl.data.path.name} ({fl.controller})")
-    fig.tight_layout()
-    out = Path(png)
-    fig.savefig(out, dpi=90)
-    plt.close(fig)
-    return out
 
 
 def format_summary(s: dict[str, Any]) -> str:

@@ -129,8 +129,11 @@ def test_pid_flies_to_goal_through_garbage_and_logs(tmp_path):
 
     r = replay.rerun(fl, load("pid"))
     assert r["exact"] and r["ticks"] == s["ticks"] > 30
-    png = replay.plot(fl, tmp_path / "flight.png")
+    from armor_mav.replay_plot import plot
+
+    png = plot(fl, tmp_path / "flight.png")
     assert png.stat().st_size > 10_000
+    assert d.mcap().name.startswith("pid-")  # named after the controller that flew
 
 
 def test_pilot_takeover_kill9_and_link_loss(tmp_path):

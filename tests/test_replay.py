@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from armor_mav import replay
+from armor_mav import replay, replay_plot
 from armor_mav.controllers import load_controller
 from armor_mav.flightlog import FlightLog
 from armor_mav.observation import build_observation
@@ -68,7 +68,7 @@ def test_summary_rerun_and_plot(tmp_path):
 
     r = replay.rerun(fl, load_controller("pid"))
     assert r["exact"] and r["ticks"] == 1800 and r["max_abs_diff"] == 0.0
-    png = replay.plot(fl, tmp_path / "f.png")
+    png = replay_plot.plot(fl, tmp_path / "f.png")
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 

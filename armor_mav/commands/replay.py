@@ -14,7 +14,8 @@ import numpy as np
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="summarise, plot and re-run a flight log (MCAP)")
     p.add_argument("file", help="flight log written by armor-mav connect or armor-mav import")
-    p.add_argument("--plot", metavar="PNG", help="write a figure: top view, altitude, attack probabilities, sigma")
+    p.add_argument("--plot", metavar="PNG", help="write a figure: top view, distance to goal and spoof offset, "
+                                                 "altitude, and attack probabilities and sigma where there are any")
     p.add_argument("--controller", help="re-run this controller open loop over the recorded observations "
                                         "('flown' = the one that flew)")
     p.add_argument("--weights-dir", help="weights for --controller (default: the package's)")
@@ -112,7 +113,10 @@ def run(args: argparse.Namespace) -> int:
             title = (f"{im.get('source_file')} ({im.get('autopilot')} {im.get('version') or ''}, imported)"
                      + (f", re-run open loop: {s['rerun']['controller']}" if "rerun" in s else "")
                      + (", GPS overlay" if args.overlay else ""))
-        s["plot"] = str(replay.plot(fl, args.plot, title, windows if args.overlay else None))
+        from armor_mav.replay_plot import plot
+
+        shown = s["rerun"]["alerts"] if "rerun" in s and fl.imported else None  # an imported log logged none
+        s["plot"] = str(plot(fl, args.plot, title, windows if args.overlay else None, shown))
     if args.json:
         print(json.dumps(s, indent=1))
         return 0

@@ -79,7 +79,7 @@ class FlightRecorder:
             except OSError as e:
                 self._say(f"tlog not written: {tlog}: {e.strerror or e}")
         try:
-            self.log = FlightLog(new_flight_path(log_dir, sysid), metadata)
+            self.log = FlightLog(new_flight_path(log_dir, sysid, metadata.get("controller")), metadata)
         except OSError as e:
             self._fail(e, Path(log_dir))
             return None
