@@ -15,6 +15,9 @@ def test_demo_flight_pid(tmp_path):
     # the spoof drags the plain PID away from the goal while it believes it is there
     assert r.summary["final_error_est_m"] < 1.5 and r.true_error_end_m > 1.5, r.summary
     assert any(line.startswith("pid ") for line in lines) and "attack announced by the SITL" in lines[-1]
+    assert r.log.name.startswith("pid-")  # named after the controller that flew
+    comparison = tmp_path / "comparison.png"  # beside the per-flight PNG, its path printed
+    assert comparison.stat().st_size > 10_000 and f"comparison plot {comparison}" in lines
 
 
 def test_demo_flight_armor_cancels_the_spoof(tmp_path):
