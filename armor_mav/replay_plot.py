@@ -22,7 +22,7 @@ from armor_mav.daemon.alerts import UNCERTAINTY, AlertConfig
 from armor_mav.observation import ALERT_NAMES, ATTACK_CLASSES
 from armor_mav.replay import Flight, alerts, attack_windows, info_column
 
-ESTIMATE, TRUTH, OFFSET, GOAL = "tab:blue", "black", "tab:purple", "gold"
+ESTIMATE, TRUTH, OFFSET, SIGMA, GOAL = "tab:blue", "black", "tab:purple", "tab:gray", "gold"
 ATTACK_SHADE = dict(color="tab:red", alpha=0.12)
 ATTACK_PATH = dict(color="tab:red", alpha=0.3, lw=7, solid_capstyle="round")
 CLASS_COLOURS = {"gps": "tab:orange", "gyro": "tab:brown", "accel": "tab:olive", "mag": "tab:cyan",
@@ -184,13 +184,15 @@ def figure(fl: Flight, title: str | None = None, windows: list[dict] | None = No
         axes.append(ax)
         if name == "distance":
             _distance_panel(ax, fl)
+            if "attack probabilities" not in names:  # say why there is no alert panel
+                ax.plot([], [], " ", label=f"no attack head: {fl.controller or 'this controller'} raises no alerts")
         elif name == "altitude":
             _altitude_panel(ax, fl)
         elif name == "attack probabilities":
             _probability_panel(ax, fl, _column(fl, "attack_probs"), alerts_)
         else:
             sigma = _column(fl, "sigma")
-            ax.plot(fl.t, np.nanmean(sigma, axis=1), color=ESTIMATE, label="mean latent sigma")
+            ax.plot(fl.t, np.nanmean(sigma, axis=1), color=SIGMA, label="mean latent sigma")
             ax.set(ylabel="sigma", title="latent sigma (the encoder's uncertainty)")
         for k, w in enumerate(windows):
             ax.axvspan(w["start"], _window_end(w, fl), label="attack window" if k == 0 else None, **ATTACK_SHADE)
