@@ -154,3 +154,15 @@ def test_sitl_restarted_on_the_same_port_is_reported_as_a_reboot(tmp_path):
     assert "autopilot rebooted" in out and "yield" not in out
     result = read_flight(d.mcap()).metadata["result"]
     assert result["exit_code"] == 6 and result["seq_restarts"] >= 1
+
+
+def test_a_clock_that_goes_back_is_a_sign_of_a_reboot_and_its_restart_is_counted():
+    st = _found()
+    for k in range(60):
+        assert st.update(_local(50_000 + 33 * k))
+    assert not st.reboot_suspected()
+    assert not st.update(_local(200))  # the clock went back: refused, and noted as a sign
+    assert st.reboot_suspected() and "time_boot_ms went back to 200 ms" in st.reboot_sign
+    for k in range(1, 30):
+        st.update(_local(200 + 33 * k))
+    assert st.clock_restarts == 1 and st.local.time_boot_ms == 200 + 33 * 29
