@@ -9,8 +9,9 @@ The default is the realistic case: the spoof acts on the autopilot's own estimat
 injection, what a real GPS spoofer does to PX4), the goal is about 54 m away, and a scripted ground
 station (:mod:`armor_mav.ground_station`) starts the spoof mid-leg with MAV_CMD_INJECT_FAILURE and ends it
 later, so the flight goes on past the attack's end. With a ``scenario`` file the SITL plays that scenario
-instead (times from arming). Everything a user would run by hand, as subprocesses over real UDP; the logs
-and a replay PNG stay in ``out_dir``.
+instead (times from arming). Everything a user would run by hand, as subprocesses over real UDP; the logs,
+a replay PNG per flight and one figure comparing the controllers on the attack (``comparison.png``) stay in
+``out_dir``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from armor_mav import replay
+from armor_mav import replay, replay_plot
 from armor_mav.ground_station import SpoofingGroundStation, SpoofPlan
 from armor_mav.launcher import SitlProcess, run_connect
 
@@ -31,6 +32,7 @@ GOAL = (50.0, 20.0, -6.0)  # about 54 m from the take-off point
 CARROT_M = 15.0  # lookahead: the learned controllers were trained on goals 5-20 m away
 FLY_FOR_S = 60.0
 GCS_PLAN = SpoofPlan(start_after_s=6.0, stop_after_s=30.0)  # the ground station's spoof, after OFFBOARD
+COMPARISON_PNG = "comparison.png"
 
 
 @dataclass
@@ -86,7 +88,8 @@ def fly_demo_flight(controller: str, out_dir: Path, goal=GOAL, takeoff: float = 
 def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), weights_dir: str | None = None,
              fly_for: float = FLY_FOR_S, printer=print, injection: str = "estimator",
              scenario: str | Path | None = None, goal=GOAL) -> list[DemoResult]:
-    """Fly each controller through the same attack, print the comparison, write a PNG per flight."""
+    """Fly each controller through the same attack, print the comparison, write a PNG per flight and
+    :data:`COMPARISON_PNG` (true distance to goal per controller)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results = []
@@ -99,7 +102,7 @@ def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), we
                 f"injection, {fly_for:g} s in control) ...")
         r = fly_demo_flight(name, out, goal=goal, fly_for=fly_for, scenario=Path(scenario) if scenario else None,
                             weights_dir=weights_dir, injection=injection)
-        png = replay.plot(replay.load(r.log), out / f"{name}.png")
+        png = replay_plot.plot(replay.load(r.log), out / f"{name}.png")
         printer(f"  done in {time.monotonic() - t0:.0f} s: log {r.log}, plot {png}")
         results.append(r)
     printer("")
@@ -112,6 +115,11 @@ def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid"), we
         arrived = "yes" if r.true_error_attack_end_m < 5.0 and r.true_error_end_m < 5.0 else "no"
         printer(f"{r.controller:12s}{r.true_error_attack_end_m:18.2f} m{r.worst_true_error_after_m:15.2f} m"
                 f"{r.true_error_end_m:11.2f} m{arrived:>15s}  {alerts}")
+    what = Path(scenario).name if scenario else "the ground station's GPS failure injection"
+    png = replay_plot.compare([replay.load(r.log) for r in results], out / COMPARISON_PNG,
+                              f"{', '.join(r.controller for r in results)} on the same attack "
+                              f"({what}, {injection} injection)")
+    printer(f"comparison plot {png}")
     a = results[0].summary["attacks"]
     if a:
         end = f"{a[0]['end']:.1f} s" if a[0]["end"] is not None else "still on at the end"
