@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from armor_mav.ports import free_udp_ports
+from armor_mav.ports import free_tcp_base, free_udp_ports
 
 READY_LINE = "armor-mav sitl ready"  # what ``armor-mav sitl`` prints once its sockets are bound
 
@@ -59,13 +59,18 @@ def stop_process(proc: subprocess.Popen, grace_s: float = 10.0, sig: int = signa
     return proc.returncode
 
 
-def sitl_command(api_link: tuple[int, int], gcs_link: tuple[int, int] | None, *, lockstep: bool = False,
+def sitl_command(api_link: tuple[int, int] | None, gcs_link: tuple[int, int] | None, *, lockstep: bool = False,
                  lockstep_timeout: float | None = None, scenario: str | Path | None = None, seed: int | None = None,
                  injection: str | None = None, truth_on_companion: bool = False, quiet: bool = False,
-                 extra_args: Sequence[str] = ()) -> list[str]:
-    """The ``armor-mav sitl`` command line; an option left at None/False is not passed (the SITL's default)."""
-    args = ["sitl", "--api-link", f"{api_link[0]}:{api_link[1]}",
-            "--gcs-link", f"{gcs_link[0]}:{gcs_link[1]}" if gcs_link else "off"]
+                 extra_args: Sequence[str] = (), tcp_port: int | None = None) -> list[str]:
+    """The ``armor-mav sitl`` command line; an option left at None/False is not passed (the SITL's default).
+    With ``tcp_port`` it is the ArduPilot dialect on that first serial port (the UDP links do not apply)."""
+    if tcp_port is not None:
+        args = ["sitl", "--dialect", "ardupilot", "--tcp-port", str(tcp_port)]
+    else:
+        assert api_link is not None
+        args = ["sitl", "--api-link", f"{api_link[0]}:{api_link[1]}",
+                "--gcs-link", f"{gcs_link[0]}:{gcs_link[1]}" if gcs_link else "off"]
     if lockstep:
         args.append("--lockstep")
     if lockstep_timeout is not None:
@@ -104,21 +109,31 @@ class SitlProcess:
     - ``scenario``, ``seed``, ``injection``, ``truth_on_companion``, ``quiet``: the SITL's flags.
     - ``extra_args``: further ``armor-mav sitl`` arguments, verbatim.
     - ``cwd``: the SITL's working directory (relative paths in the arguments resolve against it).
+    - ``dialect``: ``ardupilot`` runs the ArduCopter front on free TCP ports (``tcp_port`` and +2, +3), which
+      waits for its first client; ``truth_on_companion`` and ``gcs_link`` do not apply (SIMSTATE is on every port).
     """
 
     def __init__(self, *, lockstep: bool = False, lockstep_timeout: float | None = None,
                  scenario: str | Path | None = None, seed: int | None = None, injection: str | None = None,
                  truth_on_companion: bool = False, quiet: bool = False, gcs_link: bool = False,
                  extra_args: Sequence[str] = (), output: Path | None = None, cwd: Path | None = None,
-                 ready_timeout_s: float = 30.0) -> None:
-        ports = free_udp_ports(4 if gcs_link else 2)
-        self.api_bind, self.api_remote = ports[0], ports[1]
-        self.gcs_bind, self.gcs_remote = (ports[2], ports[3]) if gcs_link else (None, None)
-        self.command = sitl_command((self.api_bind, self.api_remote),
-                                    (self.gcs_bind, self.gcs_remote) if gcs_link else None,
+                 ready_timeout_s: float = 30.0, dialect: str = "px4") -> None:
+        self.dialect = dialect
+        self.tcp_port: int | None = None
+        self.api_bind = self.api_remote = self.gcs_bind = self.gcs_remote = None
+        if dialect == "ardupilot":  # TCP serial ports, truth (SIMSTATE) on each
+            self.tcp_port = free_tcp_base()
+            truth_on_companion = False
+        else:
+            ports = free_udp_ports(4 if gcs_link else 2)
+            self.api_bind, self.api_remote = ports[0], ports[1]
+            if gcs_link:
+                self.gcs_bind, self.gcs_remote = ports[2], ports[3]
+        self.command = sitl_command(None if self.api_bind is None else (self.api_bind, self.api_remote),
+                                    None if self.gcs_bind is None else (self.gcs_bind, self.gcs_remote),
                                     lockstep=lockstep, lockstep_timeout=lockstep_timeout, scenario=scenario,
                                     seed=seed, injection=injection, truth_on_companion=truth_on_companion,
-                                    quiet=quiet, extra_args=extra_args)
+                                    quiet=quiet, extra_args=extra_args, tcp_port=self.tcp_port)
         self._temporary = output is None
         self.output_path: Path | None = None if output is None else Path(output)  # a temporary file: set by start()
         self.cwd = cwd
@@ -129,7 +144,9 @@ class SitlProcess:
 
     @property
     def connect_url(self) -> str:
-        """Where ``armor-mav connect`` listens for this SITL's API link."""
+        """Where ``armor-mav connect`` reaches this SITL: its API link, or (ArduPilot) its first serial port."""
+        if self.tcp_port is not None:
+            return f"tcp:127.0.0.1:{self.tcp_port}"
         return f"udpin:127.0.0.1:{self.api_remote}"
 
     @property

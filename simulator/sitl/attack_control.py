@@ -125,6 +125,7 @@ class AttackControl:
         self._params = params
         self.seed = seed * 1000 + 1  # incremented before each attack this module starts
         self.param_attack: AttackSpec | None = None  # the spec ATK_ENABLE started
+        self.quiet: set[int] = set()  # ids of specs not announced (ArduPilot's SIM_* glitch, set many times a second)
         self._announcer = AttackAnnouncer()
 
     def now(self) -> float:
@@ -169,6 +170,8 @@ class AttackControl:
         back to 0 here and the event says so (the caller reports the parameter)."""
         out = []
         for kind, spec in self._announcer.update(self._sim.schedule, self._sim.attack_time()):
+            if id(spec) in self.quiet:
+                continue
             ended = kind == "end" and spec is self.param_attack
             if ended:
                 self.param_attack = None

@@ -26,6 +26,11 @@ PREARM_FACTOR = 2.0  # arming is allowed from this many boot delays on
 @dataclass(frozen=True)
 class Boot:
     delay: float = 0.0  # simulated s without a position estimate
+    denied_text: str | None = ARM_DENIED  # sent after the failing check's text when arming is refused
+
+    def gps_fixed(self, t: float) -> bool:
+        """Whether the GPS has its 3D fix at simulated time ``t`` (PX4's boot: from the start)."""
+        return True
 
     def withheld(self, t: float) -> frozenset[str]:
         """The messages not sent at simulated time ``t``."""

@@ -34,6 +34,8 @@ class SitlConfig:
     max_chunk_steps: int = 8
     log: Callable[[str], None] | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing on every link (signing.py)
+    dialect: str = "px4"  # the MAVLink front: "px4" (UDP) or "ardupilot" (TCP serial ports, fronts.py)
+    wait_for_client: bool = False  # ardupilot: start the simulation only once a client is on the first port
 
     def __post_init__(self) -> None:
         if self.signing_key is not None:
@@ -51,6 +53,8 @@ class SitlConfig:
             raise ValueError(f"--lockstep-timeout must be >= 0, got {self.lockstep_timeout}")
         if self.signing_key is not None and (len(self.signing_key) != 32 or not any(self.signing_key)):
             raise ValueError("the signing key must be 32 bytes, not all zero")
+        if self.dialect not in ("px4", "ardupilot"):
+            raise ValueError(f"--dialect must be px4 or ardupilot, got {self.dialect!r}")
         if not self.links:
             raise ValueError("at least one link is needed")
         ports = [s.bind_port for s in self.links]

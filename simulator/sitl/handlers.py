@@ -22,7 +22,6 @@ from simulator.sitl import px4_modes
 from simulator.sitl.mav_commands import Commands
 from simulator.sitl.messages import MessageBuilders
 from simulator.sitl.param_effects import apply_param
-from simulator.sitl.params import BY_NAME, PARAMS, decode_value
 from simulator.sitl.setpoints import SetpointError, attitude_target, position_target_global, position_target_local
 from simulator.sitl.signing import REFUSED
 from simulator.sitl.state import SitlState
@@ -128,25 +127,26 @@ class Handlers:
 
     # ------------------------------------------------------------------ parameters
     def on_param_list(self, m) -> None:
-        for spec in PARAMS:
+        for spec in self.state.params.specs:
             self.send(self.state.params.message(spec.name))
 
     def on_param_read(self, m) -> None:
+        specs = self.state.params.specs
         if m.param_index >= 0:
-            if m.param_index < len(PARAMS):
-                self.send(self.state.params.message(PARAMS[m.param_index].name))
+            if m.param_index < len(specs):
+                self.send(self.state.params.message(specs[m.param_index].name))
             return
         name = _param_name(m.param_id)
-        if name in BY_NAME:
+        if name in self.state.params:
             self.send(self.state.params.message(name))
 
     def on_param_set(self, m) -> None:
         name = _param_name(m.param_id)
-        spec = BY_NAME.get(name)
+        spec = self.state.params.by_name.get(name)
         if spec is None:
             self.refuse("param", "unknown", f"PARAM_SET of unknown parameter {name!r} ignored", statustext=False)
             return
-        value = decode_value(spec, m.param_value, m.param_type)
+        value = self.state.params.decode(spec, m.param_value, m.param_type)
         why = apply_param(self.state, name, value)
         if why is not None:
             self.refuse("param", name, f"param {why}")

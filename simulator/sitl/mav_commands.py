@@ -16,10 +16,10 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator.autopilot import Mode
-from simulator.sitl import boot, px4_modes
+from simulator.sitl import px4_modes
 from simulator.sitl.attack_control import describe, failure_supported
 from simulator.sitl.input_limits import MAX_REPOSITION, MAX_SETPOINT_DISTANCE
-from simulator.sitl.messages import MESSAGE_NAMES, MessageBuilders
+from simulator.sitl.messages import MessageBuilders
 from simulator.sitl.param_effects import apply_param, set_autopilot_params
 from simulator.sitl.state import SitlState
 from simulator.sitl.transport import Outgoing
@@ -45,7 +45,12 @@ def command_name(command: int) -> str:
 
 
 class Commands:
-    """The MAV_CMD handlers over the SITL's state; :meth:`run` executes one command from one link."""
+    """The MAV_CMD handlers over the SITL's state; :meth:`run` executes one command from one link.
+
+    PX4's semantics; a dialect's front overrides what differs (``ardupilot_front.py``)."""
+
+    ARM_REFUSED = TEMP_REJECTED  # the answer to an arming the pre-arm checks refuse
+    SPEED_PARAM = ("MPC_XY_CRUISE", 1.0)  # DO_CHANGE_SPEED sets this parameter, in m/s times the scale
 
     def __init__(self, state: SitlState, builders: MessageBuilders, out: Outgoing, refuse: Refuse) -> None:
         self.state = state
@@ -114,15 +119,16 @@ class Commands:
         if failing is not None:  # still booting: PX4 names the failing check, then denies
             if self.state.refusals.report_due(f"state/{self.command}"):
                 self.out.statustext(failing, M.MAV_SEVERITY_CRITICAL)
-                self.out.statustext(boot.ARM_DENIED, M.MAV_SEVERITY_CRITICAL)
-            return TEMP_REJECTED
+                if self.state.boot.denied_text:
+                    self.out.statustext(self.state.boot.denied_text, M.MAV_SEVERITY_CRITICAL)
+            return self.ARM_REFUSED
         if p[0] == 1:
             ok, why = ap.arm(self.sim.control_estimate)
         elif p[0] == 0:
             ok, why = ap.disarm(force=p[1] == FORCE_MAGIC)
         else:
             return self._invalid(f"param1 {p[0]:g} is neither 0 nor 1")
-        return ACCEPTED if ok else self._refuse(f"Arming denied: {why}")
+        return ACCEPTED if ok else self._refuse(f"Arming denied: {why}", self.ARM_REFUSED)
 
     def cmd_takeoff(self, p, frame) -> int:
         ap, est = self.sim.autopilot, self.sim.control_estimate
@@ -184,9 +190,10 @@ class Commands:
         speed = p[1]
         if speed == -1:
             return ACCEPTED
-        why = apply_param(self.state, "MPC_XY_CRUISE", speed) if math.isfinite(speed) else "speed must be finite"
+        name, scale = self.SPEED_PARAM
+        why = apply_param(self.state, name, speed * scale) if math.isfinite(speed) else "speed must be finite"
         if why is None:
-            self.out.send_all(self.state.params.message("MPC_XY_CRUISE"))
+            self.out.send_all(self.state.params.message(name))
             return ACCEPTED
         return self._invalid(why)
 
@@ -212,11 +219,10 @@ class Commands:
         return ACCEPTED if ok else self._refuse(why)
 
     # ------------------------------------------------------------------ messages and streams
-    @staticmethod
-    def _message_name(value: float) -> str | None:
+    def _message_name(self, value: float) -> str | None:
         if not math.isfinite(value):
             return None
-        return MESSAGE_NAMES.get(int(value))
+        return self.builders.names.get(int(value))
 
     def cmd_request_message(self, p, frame) -> Result:
         if p[0] == M.MAVLINK_MSG_ID_STATUSTEXT:  # the refused-input counters, to the asking link only

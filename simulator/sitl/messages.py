@@ -60,6 +60,8 @@ MESSAGE_NAMES = {getattr(M, f"MAVLINK_MSG_ID_{name}"): name for name in BUILT}  
 class MessageBuilders:
     """One builder per message in :data:`BUILT`, reading a :class:`SitlState`; ``builders`` maps name -> builder."""
 
+    names = MESSAGE_NAMES  # message id -> name, of what can be streamed or asked for
+
     def __init__(self, state: SitlState) -> None:
         self.state = state
         self.sim = state.sim
@@ -141,8 +143,10 @@ class MessageBuilders:
         lat, lon, alt = self.origin.to_global(*r.gps_pos)
         vel = math.hypot(r.gps_vel[0], r.gps_vel[1])
         cog = int(math.degrees(math.atan2(r.gps_vel[1], r.gps_vel[0])) % 360.0 * 100) if vel > 0.2 else UINT16_UNKNOWN
-        return M.MAVLink_gps_raw_int_message(self._us(), M.GPS_FIX_TYPE_3D_FIX, int(lat * 1e7), int(lon * 1e7),
-                                             int(alt * 1000), 70, 90, u16(vel * 100), cog, 12, int(alt * 1000),
+        fixed = self.state.gps_fix()
+        fix, sats = (M.GPS_FIX_TYPE_3D_FIX, 12) if fixed else (M.GPS_FIX_TYPE_NO_FIX, 0)
+        return M.MAVLink_gps_raw_int_message(self._us(), fix, int(lat * 1e7), int(lon * 1e7),
+                                             int(alt * 1000), 70, 90, u16(vel * 100), cog, sats, int(alt * 1000),
                                              300, 500, 100, 0)
 
     def gps_global_origin(self) -> M.MAVLink_gps_global_origin_message:

@@ -7,9 +7,12 @@ from dataclasses import replace
 from simulator.autopilot import Autopilot
 from simulator.sitl.state import SitlState
 
-# autopilot parameter name -> AutopilotParams field
-AUTOPILOT_FIELDS = {"MIS_TAKEOFF_ALT": "takeoff_alt", "COM_OF_LOSS_T": "offboard_loss_timeout",
-                    "MPC_TKO_SPEED": "takeoff_speed", "MPC_LAND_SPEED": "land_speed", "RTL_RETURN_ALT": "rtl_alt"}
+# autopilot parameter name (PX4's, then ArduCopter's) -> (AutopilotParams field, scale to SI units)
+AUTOPILOT_FIELDS = {"MIS_TAKEOFF_ALT": ("takeoff_alt", 1.0), "COM_OF_LOSS_T": ("offboard_loss_timeout", 1.0),
+                    "MPC_TKO_SPEED": ("takeoff_speed", 1.0), "MPC_LAND_SPEED": ("land_speed", 1.0),
+                    "RTL_RETURN_ALT": ("rtl_alt", 1.0), "RTL_ALT": ("rtl_alt", 0.01),
+                    "LAND_SPEED": ("land_speed", 0.01), "WPNAV_SPEED_UP": ("takeoff_speed", 0.01)}
+SPEED_PARAMS = {"MPC_XY_CRUISE": 1.0, "WPNAV_SPEED": 0.01}  # horizontal speed limit, scale to m/s
 NEVER = 1e9  # s: COM_DISARM_LAND < 0 means never disarm after landing
 
 
@@ -35,9 +38,15 @@ def apply_param(state: SitlState, name: str, value: float) -> str | None:
             params.put(name, old)
             return why
     elif name in AUTOPILOT_FIELDS:
-        set_autopilot_params(ap, **{AUTOPILOT_FIELDS[name]: value})
+        fld, scale = AUTOPILOT_FIELDS[name]
+        set_autopilot_params(ap, **{fld: value * scale})
     elif name == "COM_DISARM_LAND":
         set_autopilot_params(ap, disarm_after_land=value if value >= 0 else NEVER)
-    elif name == "MPC_XY_CRUISE":
-        set_horizontal_speed(ap, value)
+    elif name in SPEED_PARAMS:
+        set_horizontal_speed(ap, value * SPEED_PARAMS[name])
+    elif state.on_param is not None:  # the dialect's own parameters (ArduPilot's SIM_*)
+        why = state.on_param(name, value)
+        if why is not None:
+            params.put(name, old)
+            return why
     return None

@@ -1,6 +1,6 @@
-"""The SITL's parameter table and PX4's byte-wise PARAM_VALUE encoding.
+"""The SITL's parameter tables and their PARAM_VALUE encodings (PX4's byte-wise, ArduPilot's C cast).
 
-PX4 sends an INT32 parameter's four bytes in the float ``param_value`` field (so 4 shows up
+:class:`ParamTable` holds one dialect's table (PX4's :data:`PARAMS` by default). PX4 sends an INT32 parameter's four bytes in the float ``param_value`` field (so 4 shows up
 as 5.6e-45). Incoming INT32 values are decoded the same way; a client that C-casts instead
 (sends 1.0 for 1) is recognised because a whole-numbered float >= 1 is never the byte image
 of a small integer.
@@ -66,15 +66,18 @@ PARAMS: tuple[ParamSpec, ...] = (
 BY_NAME = {p.name: p for p in PARAMS}
 
 
-def encode_value(spec: ParamSpec, value: float) -> float:
-    """The float to put in PARAM_VALUE.param_value (byte-wise for INT32)."""
-    if spec.kind == INT32:
+def encode_value(spec: ParamSpec, value: float, bytewise: bool = True) -> float:
+    """The float to put in PARAM_VALUE.param_value (byte-wise for INT32 unless ``bytewise`` is off)."""
+    if spec.kind == INT32 and bytewise:
         return struct.unpack("<f", struct.pack("<i", int(value)))[0]
     return float(value)
 
 
-def decode_value(spec: ParamSpec, raw: float, sent_type: int) -> float:
-    """The value a PARAM_SET carries, for ``spec`` (see the module docstring for INT32)."""
+def decode_value(spec: ParamSpec, raw: float, sent_type: int, bytewise: bool = True) -> float:
+    """The value a PARAM_SET carries, for ``spec`` (see the module docstring for INT32; without ``bytewise``,
+    ArduPilot's reading: the float is the value)."""
+    if not bytewise:
+        return float(raw)
     if spec.kind == INT32:
         if math.isfinite(raw) and raw == int(raw) and abs(raw) >= 1.0:
             return float(int(raw))  # C-cast client
@@ -85,20 +88,32 @@ def decode_value(spec: ParamSpec, raw: float, sent_type: int) -> float:
 
 
 class ParamTable:
-    """Current values; :meth:`set` validates and reports why a value was refused, :meth:`message` reports one."""
+    """Current values of one table (``specs``, in index order); :meth:`set` validates and reports why a value
+    was refused, :meth:`message` reports one. ``bytewise``: PX4's INT32 encoding, else ArduPilot's cast."""
 
-    def __init__(self) -> None:
-        self.values = {p.name: float(p.default) for p in PARAMS}
+    def __init__(self, specs: tuple[ParamSpec, ...] = PARAMS, bytewise: bool = True) -> None:
+        self.specs = specs
+        self.by_name = {p.name: p for p in specs}
+        self.bytewise = bytewise
+        self.values = {p.name: float(p.default) for p in specs}
+        self._index = {p.name: i for i, p in enumerate(specs)}
 
     def __getitem__(self, name: str) -> float:
         return self.values[name]
 
+    def __contains__(self, name: str) -> bool:
+        return name in self.values
+
     def index(self, name: str) -> int:
-        return list(BY_NAME).index(name)
+        return self._index[name]
+
+    def decode(self, spec: ParamSpec, raw: float, sent_type: int) -> float:
+        """The value a PARAM_SET carries, in this table's encoding."""
+        return decode_value(spec, raw, sent_type, self.bytewise)
 
     def set(self, name: str, value: float) -> str | None:
         """Apply ``value``; return None on success, else the refusal (value unchanged)."""
-        spec = BY_NAME[name]
+        spec = self.by_name[name]
         if not math.isfinite(value):
             return f"{name}: value must be finite"
         if spec.readonly:
@@ -117,6 +132,6 @@ class ParamTable:
 
     def message(self, name: str) -> mavlink.MAVLink_param_value_message:
         """The PARAM_VALUE that reports ``name``'s current value."""
-        spec = BY_NAME[name]
-        return mavlink.MAVLink_param_value_message(name.encode(), encode_value(spec, self.values[name]), spec.kind,
-                                                   len(PARAMS), self.index(name))
+        spec = self.by_name[name]
+        value = encode_value(spec, self.values[name], self.bytewise)
+        return mavlink.MAVLink_param_value_message(name.encode(), value, spec.kind, len(self.specs), self.index(name))

@@ -26,14 +26,11 @@ import time
 from pymavlink.dialects.v20 import common as mavlink
 
 from simulator.sitl.config import DEFAULT_HOME, SitlConfig, default_links
-from simulator.sitl.handlers import Handlers
-from simulator.sitl.messages import MessageBuilders
+from simulator.sitl.fronts import FRONTS
 from simulator.sitl.pacing import Pacer
 from simulator.sitl.receive_budget import ReceiveBudget
 from simulator.sitl.refusals import LINK_KINDS
-from simulator.sitl.state import build_state
 from simulator.sitl.transport import COMPONENT_ID, SYSTEM_ID, Outbox, UdpLink, pack_template
-from simulator.sitl.vehicle_events import after_chunk
 
 M = mavlink
 FORWARDED = frozenset({"STATUSTEXT"})  # message types passed on between links (PX4 forwards all with -f)
@@ -46,21 +43,23 @@ class SitlServer:
     def __init__(self, cfg: SitlConfig) -> None:
         cfg.validate()
         self.cfg = cfg
-        self.state = build_state(cfg)
+        front = FRONTS[cfg.dialect]
+        self.state = front.build(cfg)
         self.sim = self.state.sim
-        self.messages = MessageBuilders(self.state)
+        self.messages = front.messages(self.state)
         self.links: list[UdpLink] = []
         try:
             for spec in cfg.links:
-                self.links.append(UdpLink(spec, self.state.refusals))
+                self.links.append(front.link(spec, self.state.refusals))
         except OSError:
             self.close()
             raise
         self.out = Outbox(self.links, lambda: self.sim.time, cfg.log)
         self.pacer = Pacer(cfg, self.sim.dt)
-        self.handlers = Handlers(self.state, self.messages, self.out,
-                                 on_setpoint=lambda: self.pacer.note_setpoint(self.sim.steps),
-                                 link_names=[lk.spec.name for lk in self.links])
+        self.handlers = front.handlers(self.state, self.messages, self.out,
+                                       on_setpoint=lambda: self.pacer.note_setpoint(self.sim.steps),
+                                       link_names=[lk.spec.name for lk in self.links])
+        self.after_chunk = front.events(self.state)
         self.budget = ReceiveBudget()
         self._reported_drops = 0
         self._first = 0
@@ -154,15 +153,30 @@ class SitlServer:
             self.out.statustext(f"input dropped: {counts}", M.MAV_SEVERITY_WARNING)
 
     def _after_chunk(self, steps: int) -> None:
-        after_chunk(self.state, self.out, steps)
+        self.after_chunk(self.state, self.out, steps)
         ap = self.sim.autopilot
-        state = (ap.armed, ap.mode)
+        state = (ap.armed, ap.mode, self.state.front_mode)
         if state != self._last_state:  # a mode or arming change shows in a heartbeat at once
             self._last_state = state
             self._heartbeat_now(only_stale=False)
 
+    def wait_for_client(self) -> bool:
+        """Block until a client is on the first link (ArduPilot SITL's start), or a stop; whether one came."""
+        first = self.links[0]
+        accept = getattr(first, "accept", None)
+        if accept is None:
+            return True
+        while not self._stop and not accept():
+            try:
+                select.select([first], [], [], 0.2)
+            except InterruptedError:
+                pass
+        return not self._stop
+
     def run(self) -> None:
         sim, cfg, pacer, streams = self.sim, self.cfg, self.pacer, self.state.streams
+        if cfg.wait_for_client and not self.wait_for_client():
+            return
         start_wall = time.monotonic()
         pacer.start(start_wall, sim.steps)
         end_steps = None if cfg.duration is None else round(cfg.duration / sim.dt)

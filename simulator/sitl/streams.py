@@ -26,7 +26,7 @@ DEFAULT_RATES: dict[str, dict[str, float]] = {
         "HIL_STATE_QUATERNION": 30, "DEBUG_FLOAT_ARRAY": 30, "ESTIMATOR_STATUS": 0.5,
     },
 }
-TRUTH_MESSAGES = ("HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY")  # the ground-truth channel (truth.py)
+TRUTH_MESSAGES = ("HIL_STATE_QUATERNION", "DEBUG_FLOAT_ARRAY", "SIMSTATE")  # ground truth (truth.py; ArduPilot's)
 HEARTBEAT_INTERVAL = 1.0  # s
 
 
@@ -41,16 +41,17 @@ class Stream:
 class StreamTable:
     """Per link, message name -> :class:`Stream`; ``next_due`` is the earliest due time of all."""
 
-    def __init__(self, specs: Sequence[LinkSpec], min_interval: float) -> None:
+    def __init__(self, specs: Sequence[LinkSpec], min_interval: float,
+                 rates: dict[str, dict[str, float]] | None = None) -> None:
         self.specs = tuple(specs)
+        self.rates = DEFAULT_RATES if rates is None else rates  # per link profile, the dialect's defaults
         self.min_interval = min_interval  # one physics step
         self.per_link: list[dict[str, Stream]] = [self._defaults(spec) for spec in self.specs]
         self.next_due = 0.0
 
-    @staticmethod
-    def _defaults(spec: LinkSpec) -> dict[str, Stream]:
+    def _defaults(self, spec: LinkSpec) -> dict[str, Stream]:
         out = {"HEARTBEAT": Stream(HEARTBEAT_INTERVAL, 0.0)}
-        for name, hz in DEFAULT_RATES[spec.profile].items():
+        for name, hz in self.rates[spec.profile].items():
             if name in TRUTH_MESSAGES and not spec.truth:
                 continue
             out[name] = Stream(1.0 / hz, 0.0)
@@ -63,7 +64,7 @@ class StreamTable:
     def default_interval(self, link: int, name: str) -> float | None:
         if not self.allowed(link, name):
             return None
-        hz = DEFAULT_RATES[self.specs[link].profile].get(name)
+        hz = self.rates[self.specs[link].profile].get(name)
         return None if hz is None else 1.0 / hz
 
     def interval(self, link: int, name: str) -> float | None:

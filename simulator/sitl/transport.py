@@ -29,7 +29,7 @@ from simulator.sitl.signing import SigningParser, SigningRefusal, refusal_of, se
 
 SYSTEM_ID, COMPONENT_ID = 1, 1  # who the SITL is (PX4's defaults: MAV_SYS_ID 1, autopilot component 1)
 LOCALHOST = "127.0.0.1"
-PROFILES = ("onboard", "normal")
+PROFILES = ("onboard", "normal")  # UDP link profiles (TCP serial links use "serial", tcp_link.py)
 STATUSTEXT_CHARS = 50  # the text field of one STATUSTEXT; longer texts go in chunks
 MAX_DATAGRAM_OUT = 1400  # bytes: under one Ethernet MTU, so any client's receive buffer holds a datagram
 _HEADER = struct.Struct("<BBBBBBBHB")
@@ -109,8 +109,7 @@ class UdpLink:
     """
 
     def __init__(self, spec: LinkSpec, refusals: Refusals | None = None) -> None:
-        self.spec = spec
-        self.refusals = refusals if refusals is not None else Refusals()
+        self._init_link(spec, refusals)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind((LOCALHOST, spec.bind_port))
@@ -121,6 +120,11 @@ class UdpLink:
         self.sock.setblocking(False)
         self.remote = (LOCALHOST, spec.remote_port)
         self.last_sender: tuple[str, int] | None = None
+
+    def _init_link(self, spec: LinkSpec, refusals: Refusals | None) -> None:
+        """What every link has, whatever carries its bytes: sequence numbers, outbox, parser, counters."""
+        self.spec = spec
+        self.refusals = refusals if refusals is not None else Refusals()
         self.seq = 0
         self._out: list[bytearray] = []
         self.parser = frame_parser()
@@ -226,15 +230,17 @@ class UdpLink:
                 break
         return out
 
-    def _parse(self, data: bytes) -> list[mavlink.MAVLink_message]:
+    def _parse(self, data: bytes, stream: bool = False) -> list[mavlink.MAVLink_message]:
         """The known, valid messages in one datagram (and a ``SigningRefusal`` for each frame refused for its
         signature). A datagram with malformed bytes counts once as malformed; in a well-formed one, each
-        frame of an unknown message id counts as unknown."""
+        frame of an unknown message id counts as unknown. On a ``stream`` (TCP) a frame may continue in the
+        next read, so only junk counts as malformed, and the parser resynchronises by itself."""
+        failed = False
         try:
             msgs = self.parser.parse_buffer(data) or []
-            broken = self.parser.buf_len() > 0  # a truncated frame is waiting for more bytes
+            broken = not stream and self.parser.buf_len() > 0  # a truncated frame is waiting for more bytes
         except Exception:  # noqa: BLE001 - a fuzzed frame may trip any pymavlink decoder
-            msgs, broken = [], True
+            msgs, broken, failed = [], True, True
         good, unknown = [], 0
         for m in msgs:
             kind = m.get_type()
@@ -250,7 +256,8 @@ class UdpLink:
                 good.append(m)
         if broken:  # a datagram holds whole frames: never let a broken one swallow the next datagram
             self.refusals.add("malformed", self.spec.name)  # (once, whatever it held)
-            self.parser = frame_parser(self.parser.signing)
+            if failed or not stream:
+                self.parser = frame_parser(self.parser.signing)
         elif unknown:
             self.refusals.add("unknown", self.spec.name, unknown)
         return good

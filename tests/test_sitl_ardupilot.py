@@ -1,0 +1,148 @@
+"""``armor-mav sitl --dialect ardupilot`` replayed against the sequences measured on a real ArduCopter SITL
+(issue 12): the boot, refused then accepted arming, the auto-disarm, GUIDED takeoff and flight, the
+SIM_GPS1_GLTCH_* spoof (estimate moves, truth does not) and the GPS-off failsafe. pymavlink over TCP."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as apm
+from sitl_support import REPO, wait_for
+
+from armor_mav.launcher import SitlProcess
+
+M = apm
+GUIDED, LOITER, LAND, STABILIZE = 4, 5, 9, 0
+M_PER_DEG = 6371000.0 * math.pi / 180.0
+
+
+class ApSitl(SitlProcess):
+    """``armor-mav sitl --dialect ardupilot ARGS`` on free TCP ports, started on construction."""
+
+    def __init__(self, log_path: Path, *args: str) -> None:
+        super().__init__(dialect="ardupilot", extra_args=args, output=log_path, cwd=REPO)
+        self.start()
+
+    def connect(self, offset: int = 0, source_system: int = 245):
+        """A pymavlink client on serial port ``tcp_port + offset`` that has seen a heartbeat."""
+        c = mavutil.mavlink_connection(f"tcp:127.0.0.1:{self.tcp_port + offset}", source_system=source_system,
+                                       source_component=190, dialect="ardupilotmega", autoreconnect=False)
+        assert c.wait_heartbeat(timeout=10) is not None, "no heartbeat"
+        return c
+
+
+def ack(c, cmd: int, *params: float, timeout: float = 3.0):
+    p = list(params) + [0.0] * (7 - len(params))
+    c.mav.command_long_send(1, 1, cmd, 0, *p)
+    return wait_for(c, "COMMAND_ACK", lambda m: m.command == cmd, timeout)
+
+
+def mode(c, number: int, timeout: float = 5.0) -> bool:
+    a = ack(c, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number)
+    assert a is not None and a.result == M.MAV_RESULT_ACCEPTED, a
+    return wait_for(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1 and m.custom_mode == number, timeout) is not None
+
+
+def text(c, needle: str, timeout: float = 10.0):
+    return wait_for(c, "STATUSTEXT", lambda m: needle in m.text, timeout)
+
+
+def param_set(c, name: str, value: float) -> None:
+    c.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
+    assert wait_for(c, "PARAM_VALUE", lambda m: m.param_id == name, 3) is not None
+
+
+def takeoff(c, alt: float) -> None:
+    assert mode(c, GUIDED)
+    a = ack(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert a is not None and a.result == M.MAV_RESULT_ACCEPTED, a
+    a = ack(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, alt)
+    assert a is not None and a.result == M.MAV_RESULT_ACCEPTED, a
+    assert wait_for(c, "LOCAL_POSITION_NED", lambda m: m.z < -0.9 * alt, 20) is not None
+
+
+def test_boot_refused_arming_auto_disarm_takeoff_guided_flight(tmp_path):
+    sitl = ApSitl(tmp_path / "sitl.log", "--boot-delay", "2", "--speed", "5")
+    c = sitl.connect()  # the simulation starts now
+    try:
+        hb = wait_for(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+        assert (hb.autopilot, hb.type, hb.custom_mode, hb.get_srcComponent()) == (
+            M.MAV_AUTOPILOT_ARDUPILOTMEGA, M.MAV_TYPE_QUADROTOR, STABILIZE, 1)
+        c.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
+        gps = wait_for(c, "GPS_RAW_INT", timeout=3)
+        assert gps is not None and gps.fix_type < 3 and gps.time_usec < 1.0e6  # no fix yet
+        a = ack(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert a is not None and a.result == M.MAV_RESULT_FAILED
+        assert "Arm: Need Position Estimate" in sitl.output()  # (the STATUSTEXT comes just before the ACK)
+        lp = wait_for(c, "LOCAL_POSITION_NED", timeout=5)
+        assert lp is not None and lp.time_boot_ms >= 2000  # only once the EKF has its origin
+        assert wait_for(c, "GPS_RAW_INT", lambda m: m.fix_type == 3, 3) is not None
+        assert wait_for(c, "LOCAL_POSITION_NED", lambda m: m.time_boot_ms >= 4200, 5) is not None  # ready (43/21 S)
+        # armed without a takeoff: ArduCopter disarms after DISARM_DELAY
+        param_set(c, "DISARM_DELAY", 2)
+        assert mode(c, GUIDED)
+        a = ack(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert a is not None and a.result == M.MAV_RESULT_ACCEPTED
+        assert text(c, "Arming motors", 3) is not None or "Arming motors" in sitl.output()
+        assert text(c, "Disarming motors", 5) is not None
+        # takeoff in GUIDED, then one position target flown with no stream
+        takeoff(c, 5.0)
+        c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, 10, 5, -5,
+                                                 0, 0, 0, 0, 0, 0, 0, 0)
+        there = wait_for(c, "LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), (10, 5, -5)) < 0.7, 20)
+        assert there is not None
+        hb = wait_for(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+        assert hb.custom_mode == GUIDED and hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        assert mode(c, LOITER)
+        assert mode(c, LAND)
+        assert wait_for(c, "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 30) is not None
+    finally:
+        c.close()
+        sitl.stop()
+
+
+def test_gps_glitch_from_a_second_client_moves_the_estimate_not_the_truth(tmp_path):
+    sitl = ApSitl(tmp_path / "sitl.log", "--boot-delay", "0", "--speed", "5")
+    c = sitl.connect()
+    tool = sitl.connect(offset=2, source_system=246)  # SERIAL1, as an attack tool beside the ground station
+    try:
+        c.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
+        time.sleep(0.5)
+        lp0, truth0 = wait_for(c, "LOCAL_POSITION_NED"), wait_for(c, "SIMSTATE")
+        for metres in (1.0, 2.0, 3.0, 4.0):  # a slow drift, as the tools ramp it: under the EKF gate
+            param_set(tool, "SIM_GPS1_GLTCH_X", metres / M_PER_DEG)
+            time.sleep(0.2)
+        assert wait_for(c, "LOCAL_POSITION_NED", lambda m: m.x - lp0.x > 3.0, 5) is not None
+        truth = wait_for(c, "SIMSTATE")
+        assert abs(truth.lat - truth0.lat) < 20  # degE7: under 0.2 m
+        ekf = wait_for(c, "EKF_STATUS_REPORT")
+        assert not ekf.flags & M.EKF_GPS_GLITCHING
+        param_set(tool, "SIM_GPS1_GLTCH_Y", 55.0 / (M_PER_DEG * math.cos(math.radians(47.397742))))  # a jump
+        assert wait_for(c, "EKF_STATUS_REPORT", lambda m: m.flags & M.EKF_GPS_GLITCHING, 5) is not None
+        assert "GPS Glitch or Compass error" in sitl.output()  # the rising edge's STATUSTEXT
+        param_set(tool, "SIM_GPS1_GLTCH_Z", 5000.0)  # beyond the attack table: refused, value kept
+        assert wait_for(tool, "PARAM_VALUE", lambda m: m.param_id == "SIM_GPS1_GLTCH_Z", 3).param_value == 0
+        assert abs(wait_for(c, "SIMSTATE").lng - truth0.lng) < 30
+    finally:
+        tool.close()
+        c.close()
+        sitl.stop()
+
+
+def test_gps_off_in_flight_is_the_ekf_failsafe_to_land(tmp_path):
+    sitl = ApSitl(tmp_path / "sitl.log", "--boot-delay", "0", "--speed", "5")
+    c = sitl.connect()
+    try:
+        c.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
+        takeoff(c, 4.0)
+        param_set(c, "SIM_GPS1_ENABLE", 0)
+        assert wait_for(c, "GPS_RAW_INT", lambda m: m.fix_type < 3, 3) is not None
+        assert text(c, "EKF Failsafe: changed to LAND Mode", 5) is not None
+        assert wait_for(c, "HEARTBEAT", lambda m: m.get_srcSystem() == 1 and m.custom_mode == LAND, 3) is not None
+        assert wait_for(c, "HEARTBEAT", lambda m: not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 30) is not None
+    finally:
+        c.close()
+        sitl.stop()
