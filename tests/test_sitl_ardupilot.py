@@ -50,9 +50,12 @@ def text(c, needle: str, timeout: float = 10.0):
     return wait_for(c, "STATUSTEXT", lambda m: needle in m.text, timeout)
 
 
-def param_set(c, name: str, value: float) -> None:
+def param_set(c, name: str, value: float):
+    """PARAM_SET, and the PARAM_VALUE that answers it."""
     c.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
-    assert wait_for(c, "PARAM_VALUE", lambda m: m.param_id == name, 3) is not None
+    reply = wait_for(c, "PARAM_VALUE", lambda m: m.param_id == name, 3)
+    assert reply is not None
+    return reply
 
 
 def takeoff(c, alt: float) -> None:
@@ -123,8 +126,7 @@ def test_gps_glitch_from_a_second_client_moves_the_estimate_not_the_truth(tmp_pa
         param_set(tool, "SIM_GPS1_GLTCH_Y", 55.0 / (M_PER_DEG * math.cos(math.radians(47.397742))))  # a jump
         assert wait_for(c, "EKF_STATUS_REPORT", lambda m: m.flags & M.EKF_GPS_GLITCHING, 5) is not None
         assert "GPS Glitch or Compass error" in sitl.output()  # the rising edge's STATUSTEXT
-        param_set(tool, "SIM_GPS1_GLTCH_Z", 5000.0)  # beyond the attack table: refused, value kept
-        assert wait_for(tool, "PARAM_VALUE", lambda m: m.param_id == "SIM_GPS1_GLTCH_Z", 3).param_value == 0
+        assert param_set(tool, "SIM_GPS1_GLTCH_Z", 150.0).param_value == 0  # 160 m: beyond the table, refused
         assert abs(wait_for(c, "SIMSTATE").lng - truth0.lng) < 30
     finally:
         tool.close()
