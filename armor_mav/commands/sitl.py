@@ -57,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
     from armor_mav.cli import UserError
     from armor_mav.signing_key import read_key_file
     from simulator.sitl import DEFAULT_HOME, LinkSpec, SitlConfig, SitlServer, parse_link
-    from simulator.sitl.geo import parse_home
     from simulator.sitl.ardupilot_boot import MEASURED_ORIGIN_S
+    from simulator.sitl.geo import parse_home
     from simulator.sitl.server import stdout_log
     from simulator.sitl.tcp_link import serial_links
 

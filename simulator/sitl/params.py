@@ -1,9 +1,10 @@
 """The SITL's parameter tables and their PARAM_VALUE encodings (PX4's byte-wise, ArduPilot's C cast).
 
-:class:`ParamTable` holds one dialect's table (PX4's :data:`PARAMS` by default). PX4 sends an INT32 parameter's four bytes in the float ``param_value`` field (so 4 shows up
-as 5.6e-45). Incoming INT32 values are decoded the same way; a client that C-casts instead
-(sends 1.0 for 1) is recognised because a whole-numbered float >= 1 is never the byte image
-of a small integer.
+:class:`ParamTable` holds one dialect's table (PX4's :data:`PARAMS` by default). PX4 sends an
+INT32 parameter's four bytes in the float ``param_value`` field (so 4 shows up as 5.6e-45).
+Incoming INT32 values are decoded the same way; a client that C-casts instead (sends 1.0 for 1)
+is recognised because a whole-numbered float >= 1 is never the byte image of a small integer.
+ArduPilot sends and reads the value itself as the float.
 """
 
 from __future__ import annotations
