@@ -110,7 +110,8 @@ class SitlProcess:
     - ``extra_args``: further ``armor-mav sitl`` arguments, verbatim.
     - ``cwd``: the SITL's working directory (relative paths in the arguments resolve against it).
     - ``dialect``: ``ardupilot`` runs the ArduCopter front on free TCP ports (``tcp_port`` and +2, +3), which
-      waits for its first client; ``truth_on_companion`` and ``gcs_link`` do not apply (SIMSTATE is on every port).
+      waits for its first client; ``gcs_link`` does not apply (SIMSTATE is on every port), and ``truth_on_companion``
+      adds the full ground-truth channel on the first port.
     """
 
     def __init__(self, *, lockstep: bool = False, lockstep_timeout: float | None = None,
@@ -123,7 +124,6 @@ class SitlProcess:
         self.api_bind = self.api_remote = self.gcs_bind = self.gcs_remote = None
         if dialect == "ardupilot":  # TCP serial ports, truth (SIMSTATE) on each
             self.tcp_port = free_tcp_base()
-            truth_on_companion = False
         else:
             ports = free_udp_ports(4 if gcs_link else 2)
             self.api_bind, self.api_remote = ports[0], ports[1]

@@ -66,7 +66,7 @@ class AttackEntry:
 
 @dataclass
 class Campaign:
-    """A campaign file, parsed; every field but ``source`` and ``log_dir`` is a key of the file."""
+    """A campaign file, parsed; every field but ``source``, ``log_dir`` and ``dialect`` is a key of the file."""
 
     name: str  # the table's name (default: the file's stem)
     controllers: list[str]  # registry names
@@ -86,10 +86,11 @@ class Campaign:
     plot_missions: int = 3  # missions whose traces the plots draw
     source: str = ""  # the file read
     log_dir: str = ""  # --mavlink: where each flight's MCAP log is kept
+    dialect: str = "px4"  # --mavlink --dialect: the SITL's MAVLink front (px4 or ardupilot)
 
 
 # The keys a campaign file may have: the fields above ("attack" holds the [[attack]] tables), and a description.
-KNOWN_KEYS = ({f.name for f in fields(Campaign)} - {"source", "log_dir"}) | {"attack", "description"}
+KNOWN_KEYS = ({f.name for f in fields(Campaign)} - {"source", "log_dir", "dialect"}) | {"attack", "description"}
 
 
 def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
@@ -262,7 +263,7 @@ def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bo
     meta = {"campaign": c.name, "source": c.source, "missions": c.missions, "seed": c.seed,
             "injection": c.injection, "episode_s": c.episode_s, "until_attack_end": c.until_attack_end,
             **_distance_meta(c),
-            "mode": "mavlink" if mavlink else "in-process",
+            "mode": ("mavlink" if c.dialect == "px4" else f"mavlink, {c.dialect}") if mavlink else "in-process",
             "workers": workers, "wall_s": round(wall, 1),
             "missions_per_minute": round(len(jobs) * (1 + sum(e.sensor() is not None for e in c.attacks))
                                          / max(wall, 1e-9) * 60.0, 1),

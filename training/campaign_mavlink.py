@@ -6,8 +6,8 @@ shifted by the take-off time so that the attack begins at the same moment of the
 The SITL runs in lockstep (simulated time advances one control period per setpoint) and waits for
 the first setpoint however long ``connect`` takes to start, so the mission's outcome does not depend
 on how busy the machine is. Both processes are started by :mod:`armor_mav.launcher`. The outcome
-comes from the daemon's MCAP log: the SITL's ground truth (``--truth-on-companion``) gives the
-final true position.
+comes from the daemon's MCAP log: the SITL's ground truth (``--truth-on-companion``; with the
+ArduPilot dialect, SIMSTATE) gives the final true position. ``c.dialect`` picks the SITL's front.
 """
 
 from __future__ import annotations
@@ -73,8 +73,10 @@ def fly_campaign_flight_over_mavlink(c, controller: str, k: int, schedule: Attac
     fly_for = c.episode_s
     if c.until_attack_end and schedule.specs:
         fly_for = min(fly_for, max(s.end for s in schedule.specs))
+    dialect = getattr(c, "dialect", "px4")
+    boot = ("--boot-delay", "0") if dialect == "ardupilot" else ()  # ready at once, as the PX4 dialect
     with SitlProcess(lockstep=True, lockstep_timeout=0, seed=c.seed + k, injection=c.injection, scenario=scen,
-                     truth_on_companion=True, quiet=True) as sitl:
+                     truth_on_companion=True, quiet=True, dialect=dialect, extra_args=boot) as sitl:
         run = run_connect(sitl, controller, goal=goal, takeoff=alt, fly_for=fly_for, log_dir=logs,
                              timeout_s=20 * c.episode_s + 120)
     try:

@@ -11,6 +11,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", help="campaign TOML (see campaigns/)")
     p.add_argument("--mavlink", action="store_true",
                    help="fly every mission with a real armor-mav sitl + armor-mav connect over UDP loopback")
+    p.add_argument("--dialect", choices=("px4", "ardupilot"), default="px4",
+                   help="with --mavlink: the SITL's MAVLink front (default px4; ardupilot: ArduCopter over TCP)")
     p.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: CPU count)")
     p.add_argument("--missions", type=int, default=None, help="missions per cell (overrides the file)")
     p.add_argument("--out", default=None, help="output folder (default runs/campaign-NAME)")
@@ -24,7 +26,11 @@ def run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise ValueError("--workers must be at least 1")
     c = load_campaign(args.file, missions=args.missions)
-    out = Path(args.out or f"runs/campaign-{c.name}{'-mavlink' if args.mavlink else ''}")
+    if args.dialect != "px4" and not args.mavlink:
+        raise ValueError("--dialect needs --mavlink (the in-process campaign has no MAVLink front)")
+    c.dialect = args.dialect
+    suffix = ("-mavlink" if args.mavlink else "") + ("" if args.dialect == "px4" else f"-{args.dialect}")
+    out = Path(args.out or f"runs/campaign-{c.name}{suffix}")
     report = run_campaign(c, out, workers=args.workers, mavlink=args.mavlink, progress=not args.quiet)
     print((out / "results.md").read_text())
     m = report["meta"]

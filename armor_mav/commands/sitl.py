@@ -37,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--link", action="append", default=[], metavar="BIND:REMOTE[:onboard|normal]",
                    help="an extra link (repeatable); onboard streams by default, normal adds ground truth")
     s.add_argument("--truth-on-companion", action="store_true",
-                   help="also publish ground truth (HIL_STATE_QUATERNION, ATK_STATE) on the API link")
+                   help="also publish ground truth (HIL_STATE_QUATERNION, ATK_STATE) on the API link "
+                        "(ardupilot: on the first serial port, beside SIMSTATE)")
     s.add_argument("--duration", type=float, default=None, help="stop after this many simulated seconds")
     s.add_argument("--boot-delay", type=float, default=None, metavar="S",
                    help="boot like a real autopilot: no position estimate for the first S simulated seconds, "
@@ -69,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     if ardupilot:
         if not 1 <= args.tcp_port <= 65532:
             raise UserError(f"--tcp-port must be in 1..65532, got {args.tcp_port}")
-        links = list(serial_links(args.tcp_port))
+        links = list(serial_links(args.tcp_port, args.truth_on_companion))
     else:
         api = parse_link(args.api_link, "api")
         links = [LinkSpec(api.bind_port, api.remote_port, "onboard", args.truth_on_companion, "api")]

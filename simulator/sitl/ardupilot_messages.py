@@ -12,7 +12,7 @@ from simulator.airframe import GRAVITY
 from simulator.rotations import euler_from_matrix
 from simulator.sitl import ardupilot_modes as modes
 from simulator.sitl.messages import MAVLINK_VERSION, MESSAGE_NAMES, MessageBuilders
-from simulator.sitl.tcp_link import SERIAL_PROFILE
+from simulator.sitl.tcp_link import SERIAL_PROFILE, TRUTH_PROFILE
 
 M = apm
 # REQUEST_DATA_STREAM stream id -> the messages of that group we build (ArduPilot's groups, GCS_Common.cpp:
@@ -29,6 +29,7 @@ STREAM_GROUPS: dict[int, tuple[str, ...]] = {
 STREAM_GROUPS[M.MAV_DATA_STREAM_ALL] = tuple(n for g in list(STREAM_GROUPS.values()) for n in g)
 DEFAULT_GROUP_HZ = 4.0  # every group until a client asks otherwise (the rate MAVProxy asks for; our choice)
 DEFAULT_RATES = {SERIAL_PROFILE: {n: DEFAULT_GROUP_HZ for n in STREAM_GROUPS[M.MAV_DATA_STREAM_ALL]}}
+DEFAULT_RATES[TRUTH_PROFILE] = {**DEFAULT_RATES[SERIAL_PROFILE], "HIL_STATE_QUATERNION": 30, "DEBUG_FLOAT_ARRAY": 30}
 MAX_STREAM_HZ = 50.0  # REQUEST_DATA_STREAM rates above this are taken as this
 NAMES = {**MESSAGE_NAMES, M.MAVLINK_MSG_ID_SIMSTATE: "SIMSTATE",
          M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: "EKF_STATUS_REPORT"}

@@ -9,6 +9,7 @@ sequence numbers, signing and the refused-input counters are :class:`~simulator.
 from __future__ import annotations
 
 import socket
+import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -18,14 +19,16 @@ from simulator.sitl.signing import SigningRefusal
 from simulator.sitl.transport import LOCALHOST, LinkSpec, UdpLink, frame_parser
 
 SERIAL_PROFILE = "serial"  # LinkSpec.profile of a TCP serial port
+TRUTH_PROFILE = "serial+truth"  # the same, streaming our ground-truth channel too (HIL_STATE_QUATERNION, ATK_STATE)
 SERIAL_OFFSETS = (0, 2, 3)  # ArduPilot SITL: SERIAL0 on the base port, SERIAL1 on base + 2, SERIAL2 on base + 3
 MAX_PENDING = 1 << 20  # bytes queued for a client that does not read, before they are dropped
 
 
-def serial_links(base_port: int = 5760) -> tuple[LinkSpec, ...]:
-    """The three serial ports, ground truth (SIMSTATE) on all of them, as ArduPilot SITL sends it."""
-    return tuple(LinkSpec(base_port + off, 0, SERIAL_PROFILE, True, f"serial{i}")
-                 for i, off in enumerate(SERIAL_OFFSETS))
+def serial_links(base_port: int = 5760, truth_channel: bool = False) -> tuple[LinkSpec, ...]:
+    """The three serial ports, ground truth (SIMSTATE) on all of them, as ArduPilot SITL sends it; with
+    ``truth_channel`` the first one also streams our full ground truth (``truth.py``), which SIMSTATE lacks."""
+    return tuple(LinkSpec(base_port + off, 0, TRUTH_PROFILE if truth_channel and i == 0 else SERIAL_PROFILE,
+                          True, f"serial{i}") for i, off in enumerate(SERIAL_OFFSETS))
 
 
 class TcpLink(UdpLink):
@@ -100,6 +103,8 @@ class TcpLink(UdpLink):
             good = self._parse(data, stream=True)
             self.received += sum(not isinstance(m, SigningRefusal) for m in good)
             out.extend(good)
+            if deadline is not None and time.monotonic() >= deadline:
+                break
         return out
 
     def flush(self) -> None:
