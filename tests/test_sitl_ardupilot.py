@@ -148,3 +148,70 @@ def test_gps_off_in_flight_is_the_ekf_failsafe_to_land(tmp_path):
     finally:
         c.close()
         sitl.stop()
+
+
+def test_hostile_bytes_and_values_over_tcp_are_refused_and_counted(tmp_path):
+    sitl = ApSitl(tmp_path / "sitl.log", "--boot-delay", "0", "--speed", "5")
+    c = sitl.connect()
+    try:
+        c.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
+        takeoff(c, 4.0)
+        c.write(b"\xfd\x09junk" + bytes(range(256)) + bytes(300))  # junk in the byte stream (zeros end any frame)
+        inf, nan = float("inf"), float("nan")
+        c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, inf, 0, -4,
+                                                 0, 0, 0, 0, 0, 0, 0, 0)
+        c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111000111, 0, 0, 0,
+                                                 nan, 0, 0, 0, 0, 0, 0, 0)
+        a = ack(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, inf)
+        assert a is not None and a.result == M.MAV_RESULT_DENIED
+        a = ack(c, M.MAV_CMD_DO_SET_MODE, nan, 4)
+        assert a is not None and a.result == M.MAV_RESULT_DENIED
+        a = ack(c, M.MAV_CMD_DO_SET_MODE, 1, 3)  # AUTO: not emulated
+        assert a is not None and a.result == M.MAV_RESULT_FAILED
+        c.mav.request_data_stream_send(1, 1, 200, 255, 1)  # no such group: ignored
+        assert param_set(c, "DISARM_DELAY", nan).param_value == 10
+        a = ack(c, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_STATUSTEXT)
+        first = wait_for(c, "STATUSTEXT", lambda m: "refused input" in m.text, 3)
+        assert first is not None
+        chunks = [first.text]
+        while (more := wait_for(c, "STATUSTEXT", lambda m: m.id == first.id, 0.5)) is not None:
+            chunks.append(more.text)
+        counters = "".join(chunks)
+        assert "1 malformed" in counters and "2 setpoint" in counters and "0 error" in counters, counters
+        lp = wait_for(c, "LOCAL_POSITION_NED", timeout=3)
+        assert lp is not None and abs(lp.z + 4.0) < 0.5 and abs(lp.x) < 0.5  # still holding, where it was
+    finally:
+        c.close()
+        sitl.stop()
+    assert "malformed" in sitl.output() and "0 error" in sitl.output()
+
+
+def test_sim_params_map_onto_the_attack_table():
+    from simulator.sitl import ardupilot_params as ap
+    from simulator.sitl.config import SitlConfig
+    from simulator.sitl.fronts import FRONTS
+
+    front = FRONTS["ardupilot"]
+    from simulator.sitl.tcp_link import serial_links
+
+    state = front.build(SitlConfig(dialect="ardupilot", boot_delay=0.0, links=serial_links()))
+    try:
+        front.events(state)
+        params = state.params
+        assert params.message("DISARM_DELAY").param_value == 10.0  # the value itself, not a byte image
+        assert state.on_param is not None
+        from simulator.sitl.param_effects import apply_param
+        assert apply_param(state, "SIM_GPS1_GLTCH_X", 30.0 / M_PER_DEG) is None
+        spec = state.on_param.glitch
+        assert spec.pattern == "stair" and abs(spec.magnitude - 30.0) < 0.01 and spec.step == 20.0
+        assert spec.direction[0] > 0.999
+        assert apply_param(state, "SIM_GPS1_GLTCH_Z", -3.0) is None  # 3 m down on top
+        assert state.on_param.glitch.direction[2] > 0.09
+        assert apply_param(state, "SIM_GPS1_GLTCH_X", 0.0) is None
+        assert apply_param(state, "SIM_GPS1_GLTCH_Z", 0.5) is None  # under 1 m: stored, nothing applied
+        assert state.on_param.glitch is None and params["SIM_GPS1_GLTCH_Z"] == 0.5
+        assert apply_param(state, "SIM_GYR1_RND", 5.0) is None and state.on_param.notes
+        assert apply_param(state, "SIM_GPS1_ENABLE", 0) is None and not state.gps_fix()
+        assert ap.NOT_EMULATED >= {"SIM_GYR1_RND", "SIM_ACC1_BIAS_X", "SIM_MAG1_OFS_X", "SIM_FLOW_ENABLE"}
+    finally:
+        state.sim.close()
