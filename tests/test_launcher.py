@@ -53,6 +53,13 @@ def test_sitl_command_passes_only_what_is_set():
     assert a.truth_on_companion and a.quiet
 
 
+def test_sitl_command_for_the_ardupilot_dialect_names_its_tcp_port():
+    a = _parse(sitl_command(None, None, tcp_port=15760, lockstep=True, lockstep_timeout=0, truth_on_companion=True,
+                            extra_args=["--boot-delay", "0"]))
+    assert (a.dialect, a.tcp_port, a.lockstep, a.lockstep_timeout, a.boot_delay) == ("ardupilot", 15760, True, 0.0, 0.0)
+    assert a.truth_on_companion
+
+
 @pytest.mark.parametrize("kwargs,needle", [
     ({"scenario": "/no/such/scenario.toml"}, "armor-mav: error: scenario file '/no/such/scenario.toml' does not exist"),
     ({"lockstep": True, "lockstep_timeout": -1}, "armor-mav: error: --lockstep-timeout must be >= 0"),
