@@ -75,3 +75,10 @@ class ArduPilotEvents:
             ap.set_mode(modes.CORE_MODE[modes.LAND], state.sim.control_estimate)
             state.front_mode = modes.LAND
             out.statustext(FAILSAFE_TEXT, M.MAV_SEVERITY_CRITICAL)
+
+
+def ardupilot_events(state: SitlState) -> ArduPilotEvents:
+    """The hook for one run, with its SIM_* parameters wired into ``state`` (``SitlState.on_param``)."""
+    sim_params = SimParams(state)
+    state.on_param = sim_params
+    return ArduPilotEvents(state, sim_params)

@@ -12,6 +12,7 @@ from simulator.airframe import GRAVITY
 from simulator.rotations import euler_from_matrix
 from simulator.sitl import ardupilot_modes as modes
 from simulator.sitl.messages import MAVLINK_VERSION, MESSAGE_NAMES, MessageBuilders
+from simulator.sitl.state import SitlState
 from simulator.sitl.tcp_link import SERIAL_PROFILE, TRUTH_PROFILE
 
 M = apm
@@ -42,7 +43,7 @@ ARDUCOPTER_VERSION = (4 << 24) | (5 << 16) | (7 << 8) | 255  # what AUTOPILOT_VE
 class ArduPilotMessages(MessageBuilders):
     names = NAMES
 
-    def __init__(self, state) -> None:
+    def __init__(self, state: SitlState) -> None:
         super().__init__(state)
         self.builders["SIMSTATE"] = self.simstate
         self.builders["EKF_STATUS_REPORT"] = self.ekf_status_report

@@ -12,11 +12,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from simulator.sitl.ardupilot_boot import ArduPilotBoot
-from simulator.sitl.ardupilot_events import ArduPilotEvents
+from simulator.sitl.ardupilot_events import ardupilot_events
 from simulator.sitl.ardupilot_front import ArduPilotHandlers
 from simulator.sitl.ardupilot_messages import DEFAULT_RATES as ARDUPILOT_RATES
 from simulator.sitl.ardupilot_messages import ArduPilotMessages
-from simulator.sitl.ardupilot_params import ARDUPILOT_PARAMS, SimParams
+from simulator.sitl.ardupilot_params import ARDUPILOT_PARAMS
 from simulator.sitl.boot import Boot
 from simulator.sitl.config import SitlConfig
 from simulator.sitl.handlers import Handlers
@@ -42,21 +42,18 @@ class Front:
     messages: type[MessageBuilders]
     handlers: type[Handlers]
     link: type[UdpLink]
+    events: Callable[[SitlState], AfterChunk]  # the after-chunk hook of one run, wired to its state
 
     def build(self, cfg: SitlConfig) -> SitlState:
         return build_state(cfg, self.params, self.bytewise, self.rates, self.boot(cfg.boot_delay))
 
-    def events(self, state: SitlState) -> AfterChunk:
-        """The after-chunk hook of one run (for ArduPilot: its SIM_* parameters are wired here)."""
-        if self.name != "ardupilot":
-            return after_chunk
-        sim_params = SimParams(state)
-        state.on_param = sim_params
-        return ArduPilotEvents(state, sim_params)
+
+def px4_events(state: SitlState) -> AfterChunk:
+    return after_chunk
 
 
 FRONTS = {
-    "px4": Front("px4", PARAMS, True, DEFAULT_RATES, Boot, MessageBuilders, Handlers, UdpLink),
+    "px4": Front("px4", PARAMS, True, DEFAULT_RATES, Boot, MessageBuilders, Handlers, UdpLink, px4_events),
     "ardupilot": Front("ardupilot", ARDUPILOT_PARAMS, False, ARDUPILOT_RATES, ArduPilotBoot, ArduPilotMessages,
-                       ArduPilotHandlers, TcpLink),
+                       ArduPilotHandlers, TcpLink, ardupilot_events),
 }
