@@ -215,3 +215,39 @@ def test_sim_params_map_onto_the_attack_table():
         assert ap.NOT_EMULATED >= {"SIM_GYR1_RND", "SIM_ACC1_BIAS_X", "SIM_MAG1_OFS_X", "SIM_FLOW_ENABLE"}
     finally:
         state.sim.close()
+
+
+def test_a_tcp_serial_port_parses_frames_split_across_reads_and_takes_one_client():
+    import socket
+
+    from pymavlink.dialects.v20 import common
+
+    from armor_mav.ports import free_tcp_base
+    from simulator.sitl.tcp_link import TcpLink, serial_links
+
+    link = TcpLink(serial_links(free_tcp_base())[0])
+    client = socket.create_connection(("127.0.0.1", link.spec.bind_port))
+    try:
+        deadline = time.monotonic() + 2
+        while not link.accept() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        mav = common.MAVLink(None, srcSystem=9, srcComponent=9)
+        frame = mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
+        client.sendall(frame[:7])
+        time.sleep(0.05)
+        assert link.receive() == []
+        client.sendall(frame[7:])
+        time.sleep(0.05)
+        got = link.receive()
+        assert [m.get_type() for m in got] == ["COMMAND_LONG"] and link.bad == 0
+        second = socket.create_connection(("127.0.0.1", link.spec.bind_port))  # waits in the backlog
+        link.send(common.MAVLink_heartbeat_message(2, 3, 0, 0, 3, 3))
+        link.flush()
+        assert client.recv(100)[0] == 0xFD
+        second.close()
+        client.close()
+        time.sleep(0.05)
+        link.receive()
+        assert not link.connected  # the client left: the port waits for the next one
+    finally:
+        link.close()
