@@ -45,6 +45,8 @@ _V_TO_P = float(DT * oc.OBS_SCALE[oc.OBS_VEL.start] / oc.OBS_SCALE[oc.OBS_POS.st
 STEP_OBS = slice(0, oc.OBS_DIM)
 STEP_DELTA = slice(oc.OBS_DIM, 2 * oc.OBS_DIM)
 STEP_ACTION = slice(2 * oc.OBS_DIM, 2 * oc.OBS_DIM + oc.ACTION_DIM)
+STEP_EVIDENCE = slice(STEP_ACTION.stop, STEP_ACTION.stop + N_EVIDENCE_FEATURES)  # a student that reads E_t
+FLOW_RESIDUAL = slice(0, 2)  # within the E_t features: estimated minus flow velocity, north and east (m/s)
 
 # TrackingStudent's lagged actions: a_{t-1-l}. The true velocity is a near-linear function of the last
 # half second of actions (the autopilot tracks a setpoint offset the action sets): measured on teacher
@@ -145,6 +147,10 @@ class NumpyStudent:
             self.attack_gate = n.has("x_gate")
             if self.attack_gate:
                 self.w_xg, self.b_xg = n.linear("x_gate")
+            self.flow_integrator = n.has("flow_gate")
+            if self.flow_integrator:
+                self.w_fg, self.b_fg = n.linear("flow_gate")
+                self.flow_to_step = (F32(_V_TO_P) / oc.OBS_SCALE[oc.OBS_VEL][:2]).astype(F32)
             if self.gps_velocity:
                 w, self.b_gv = n.linear("gps_vel")
                 self.w_gv_h, self.w_gv_x = w[:self.hidden], w[self.hidden:]
@@ -204,6 +210,10 @@ class NumpyStudent:
             self.past_actions = seq[1:]
             if self.gps_velocity:
                 step = step + (self.h @ self.w_gv_h + skip_in @ self.w_gv_x + self.b_gv) * F32(_V_TO_P)
+        if self.flow_integrator:
+            res = x_in[STEP_EVIDENCE][FLOW_RESIDUAL]
+            step = step + np.concatenate([_sigmoid(self.h @ self.w_fg + self.b_fg) * res * self.flow_to_step,
+                                          np.zeros(1, F32)])
         self.offset = self.offset + step
         xp[oc.BIAS_POS_SLICE] = self.offset
         if self.attack_gate:

@@ -158,6 +158,7 @@ class StudentLSTM(nn.Module):
 # armor_mav.inference (the numpy controllers need them without torch); re-exported here for the torch side.
 DT, _V_TO_P = inference.DT, inference._V_TO_P
 STEP_OBS, STEP_DELTA, STEP_ACTION = inference.STEP_OBS, inference.STEP_DELTA, inference.STEP_ACTION
+STEP_EVIDENCE, FLOW_RESIDUAL = inference.STEP_EVIDENCE, inference.FLOW_RESIDUAL
 ACTION_LAGS, MAX_LAG = inference.ACTION_LAGS, inference.MAX_LAG
 unexplained_motion = inference.unexplained_motion
 
@@ -179,7 +180,9 @@ class TrackingStudent(nn.Module):
     without attack, flies imprecisely on small non-zero estimates.
     With ``evidence`` the step input also carries the E_t features (:func:`armor_mav.evidence.evidence_features`:
     the estimate against flow, GPS velocity, magnetometer and the EKF's own checks); they reach h, the linear path
-    and the GPS velocity head, so the offset's growth can be read off the flow residual directly.
+    and the GPS velocity head, and B also integrates the estimated-minus-flow velocity through a learned gate
+    (``flow_gate``, per axis): under a spoof the estimator follows, that residual is the offset's growth rate, so
+    the network only has to learn when to integrate it.
     State: (h, c, B[, last actions]). Input per step as :class:`StudentLSTM` with ``use_action``.
     """
 
@@ -213,6 +216,10 @@ class TrackingStudent(nn.Module):
             nn.init.zeros_(self.gps_vel.bias)
         if attack_gate:  # X_hat is scaled by sigmoid(gate(h)): shut, the teacher sees the exact no-attack X_t = 0
             self.x_gate = nn.Linear(hidden, 1)
+        if evidence:  # B also grows by sigmoid(flow_gate(h)) * (estimated minus flow velocity): the spoof's own rate
+            self.flow_gate = nn.Linear(hidden, 2)
+            nn.init.zeros_(self.flow_gate.weight)
+            nn.init.constant_(self.flow_gate.bias, -4.0)  # start shut: integrating flow noise would run away
         self.attack = nn.Linear(hidden, N_CLASSES)
         self.teacher = TeacherVAE(teacher_hidden, latent, corrected=True)
         self.teacher.requires_grad_(False)
@@ -255,6 +262,10 @@ class TrackingStudent(nn.Module):
             if self.gps_velocity:
                 gps_vel = self.gps_vel(torch.cat([h, skip_in], dim=-1))  # OBS_SCALE velocity units
                 step = step + gps_vel * _V_TO_P
+        if self.evidence:
+            res = x[..., STEP_EVIDENCE][..., FLOW_RESIDUAL] / OBS_SCALE_T[oc.OBS_VEL][:2]  # OBS_SCALE velocity units
+            flow_step = torch.sigmoid(self.flow_gate(h)) * res * _V_TO_P
+            step = step + torch.cat([flow_step, torch.zeros_like(flow_step[..., :1])], dim=-1)
         offset = b0[:, None] + torch.cumsum(step, dim=1)
         xp = torch.cat([xp[..., :oc.BIAS_POS_SLICE.start], offset, xp[..., oc.BIAS_POS_SLICE.stop:]], dim=-1)
         if self.attack_gate:
