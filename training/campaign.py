@@ -29,10 +29,8 @@ once per attack. In-process mode uses the simulator directly (``training.evaluat
 
 from __future__ import annotations
 
-import csv
-import json
-import multiprocessing as mp
 import os
+import socket
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -214,77 +212,45 @@ def _worker_init() -> None:
     torch.set_num_threads(1)  # one core per worker: parallelism comes from the worker processes
 
 
-def _job(args) -> dict:
-    c, controller, k, mavlink, keep = args
-    if mavlink:
-        from training.campaign_mavlink import fly_campaign_mission_over_mavlink
-
-        return fly_campaign_mission_over_mavlink(c, controller, k)
-    return fly_campaign_mission_in_process(c, controller, k, keep_traces=keep)
+MissionJob = tuple  # (campaign, controller, k, mavlink, keep_traces)
 
 
-# ---------------------------------------------------------------- running and reporting
-def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bool = False,
-                 progress: bool = True) -> dict:
-    from tqdm import tqdm
+def fly_mission(job: MissionJob) -> dict:
+    """One mission as a results-file record: its rows, or ``status = "failed"`` with the error.
 
-    if mavlink and (c.fly_on or c.goal_distance or c.carrot_m):
-        raise ScenarioError(f"{c.name}: fly_on, goal_distance and carrot_m are in-process only (not --mavlink)")
-    out.mkdir(parents=True, exist_ok=True)
-    workers = workers or os.cpu_count() or 1
-    if mavlink:
-        c.log_dir = str((out / "flights").resolve())
-    jobs = [(c, ctl, k, mavlink, k < c.plot_missions and bool(c.plots)) for ctl in c.controllers
-            for k in range(c.missions)]
+    A mission that fails for its own reasons (the simulator crashed, a bad seed) is recorded, not
+    raised, so the campaign goes on.
+    """
+    c, controller, k, mavlink, keep = job
     t0 = time.time()
-    results: list[dict] = []
-    bar = tqdm(total=len(jobs), desc=f"campaign {c.name}", unit="mission", disable=not progress)
-    if workers == 1:
-        _worker_init()
-        for j in jobs:
-            results.append(_job(j))
-            bar.update(1)
-    else:
-        with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
-            for r in pool.imap_unordered(_job, jobs):
-                results.append(r)
-                bar.update(1)
-    bar.close()
-    wall = time.time() - t0
-    summaries = []
-    for ctl in c.controllers:
-        mine = sorted((r for r in results if r["controller"] == ctl), key=lambda r: r["k"])
-        for e in c.attacks:
-            rows = [r["rows"][e.name] for r in mine]
-            s = ev.summarise(ctl, e.name, rows, e.sensor())
-            s["final_positions"] = [r["final_pos"] for r in rows]
-            summaries.append(s)
-    meta = {"campaign": c.name, "source": c.source, "missions": c.missions, "seed": c.seed,
-            "injection": c.injection, "episode_s": c.episode_s, "until_attack_end": c.until_attack_end,
-            **_distance_meta(c),
-            "mode": "mavlink" if mavlink else "in-process",
-            "workers": workers, "wall_s": round(wall, 1),
-            "missions_per_minute": round(len(jobs) * (1 + sum(e.sensor() is not None for e in c.attacks))
-                                         / max(wall, 1e-9) * 60.0, 1),
-            "git_revision": _git_rev(), "controllers": c.controllers, "attacks": [e.name for e in c.attacks]}
-    report = {"meta": meta, "results": summaries}
-    (out / "results.json").write_text(json.dumps(report, indent=1))
-    write_csv(summaries, out / "results.csv", after_attack=c.fly_on)
-    (out / "results.md").write_text(markdown_table(c, summaries, meta) + after_attack_table(c, summaries)
-                                    + "\nCompact (success 5 m (95% CI) / 0.5 m / crash / drift):\n\n"
-                                    + compact_table(summaries, c.controllers, [e.name for e in c.attacks]))
-    traces = {(r["controller"], r["k"]): r["traces"] for r in results if r.get("traces")}
-    if c.plots and traces:
-        from training.campaign_plots import plot_errors, plot_trajectories
+    try:
+        if mavlink:
+            from training.campaign_mavlink import fly_campaign_mission_over_mavlink
 
-        if "trajectories" in c.plots:
-            plot_trajectories(c, traces, out / f"{c.name}_trajectories.png")
-        if "errors" in c.plots:
-            plot_errors(c, traces, out / f"{c.name}_errors.png")
-    return report
+            rec = fly_campaign_mission_over_mavlink(c, controller, k)
+        else:
+            rec = fly_campaign_mission_in_process(c, controller, k, keep_traces=keep)
+        rec["status"] = "done"
+        if not rec.get("traces"):
+            rec.pop("traces", None)
+    except Exception as e:  # noqa: BLE001 - recorded with the mission, the campaign goes on
+        rec = {"controller": controller, "k": k, "status": "failed", "error": f"{type(e).__name__}: {e}"}
+    rec["wall_s"] = round(time.time() - t0, 3)
+    rec["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    return rec
 
 
-def _distance_meta(c: Campaign) -> dict:
+def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bool = False, progress: bool = True,
+                 engine: str = "local", address: str | None = None, resume: bool = False) -> dict:
+    """Fly every mission not yet in ``OUT/missions.jsonl`` and build the tables; see
+    :func:`training.campaign_engines.run_campaign`."""
+    from training.campaign_engines import run_campaign as run
+
+    return run(c, out, workers=workers, mavlink=mavlink, progress=progress, engine=engine, address=address,
+               resume=resume)
+
+
+def distance_meta(c: Campaign) -> dict:
     """The opt-in keys a campaign set (none for today's files, so their results stay as they were)."""
     meta = {}
     if c.fly_on:
@@ -296,117 +262,3 @@ def _distance_meta(c: Campaign) -> dict:
     if c.ranges != "paper":
         meta["ranges"] = c.ranges
     return meta
-
-
-def _git_rev() -> str:
-    from training.common import git_revision
-
-    return git_revision()
-
-
-CSV_FIELDS = ["controller", "attack", "missions", "success_5m", "success_5m_lo", "success_5m_hi", "success_0p5m",
-              "crash", "crash_lo", "crash_hi", "drift_mean", "drift_std", "drift_unit",
-              "success_5m_magnitude_over_5m", "missions_magnitude_over_5m"]
-
-
-AFTER_ATTACK_CSV_FIELDS = ["missions_attack_ended", "error_at_attack_end_mean", "worst_error_after_attack_mean",
-                           "error_at_mission_end_mean", "excursion_mean", "excursion_max", "no_excursion",
-                           "mission_end_0p5m"]
-
-
-def write_csv(summaries: list[dict], path: Path, after_attack: bool = False) -> None:
-    fields_ = CSV_FIELDS + (AFTER_ATTACK_CSV_FIELDS if after_attack else [])
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields_, extrasaction="ignore")
-        w.writeheader()
-        for s in summaries:
-            row = dict(s)
-            row["success_5m_lo"], row["success_5m_hi"] = s["success_5m_ci95"]
-            row["crash_lo"], row["crash_hi"] = s["crash_ci95"]
-            w.writerow(row)
-
-
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.0f}%"
-
-
-def _cell(s: dict) -> str:
-    n = s["missions"]
-    k = round(s["success_5m"] * n)
-    lo, hi = s["success_5m_ci95"]
-    kc = round(s["crash"] * n)
-    drift = "-" if s["drift_mean"] is None else f"{s['drift_mean']:.2f} {s['drift_unit']}"
-    return f"{k}/{n} ({_pct(lo)}-{_pct(hi)}) | {_pct(s['success_0p5m'])} | {kc}/{n} | {drift}"
-
-
-def markdown_table(c: Campaign, summaries: list[dict], meta: dict) -> str:
-    """The paper's layout: one row per attack; per controller success (5 m, with 95% CI),
-    success (0.5 m), crashes and state drift."""
-    by = {(s["controller"], s["attack"]): s for s in summaries}
-    head = "| attack | " + " | ".join(f"{ctl}: success 5 m (95% CI) | 0.5 m | crash | drift"
-                                     for ctl in c.controllers) + " |"
-    sep = "|---|" + "---|---|---|---|" * len(c.controllers)
-    lines = [f"### {c.name}", "",
-             f"{meta['missions']} missions per cell, seed {meta['seed']}, injection `{meta['injection']}`, "
-             f"{meta['episode_s']:.0f} s episodes"
-             f"{', attacked missions judged when the attack ends' if meta['until_attack_end'] else ''}, "
-             f"{meta['mode']} ({meta['wall_s']} s wall, "
-             f"{meta['workers']} workers, git {meta['git_revision'][:12]}).", "", head, sep]
-    for e in c.attacks:
-        lines.append(f"| {e.name} | " + " | ".join(_cell(by[(ctl, e.name)]) for ctl in c.controllers) + " |")
-    big = [(ctl, by[(ctl, e.name)]) for e in c.attacks for ctl in c.controllers
-           if by[(ctl, e.name)].get("missions_magnitude_over_5m")]
-    if big:
-        lines += ["", "Success (5 m) among GPS missions whose attack exceeds 5 m (no trivial successes):", ""]
-        for e in c.attacks:
-            cells = []
-            for ctl in c.controllers:
-                s = by[(ctl, e.name)]
-                if s.get("missions_magnitude_over_5m"):
-                    nb = s["missions_magnitude_over_5m"]
-                    cells.append(f"{ctl} {round(s['success_5m_magnitude_over_5m'] * nb)}/{nb}")
-            if cells:
-                lines.append(f"- {e.name}: " + ", ".join(cells))
-    return "\n".join(lines) + "\n"
-
-
-def after_attack_table(c: Campaign, summaries: list[dict]) -> str:
-    """With ``fly_on``: per attack and controller the mean true error when the attack stops, the mean worst
-    error after it, the mean error at mission end, and how many missions kept the excursion within
-    ``EXCURSION_LIMIT_M`` and ended within ``SETTLED_M`` (of those whose attack stopped in flight)."""
-    if not c.fly_on:
-        return ""
-    by = {(s["controller"], s["attack"]): s for s in summaries}
-    lines = ["", f"When the attack stops (flown on to {c.episode_s:.0f} s; mean true error at attack end / worst "
-             f"after / at mission end, m; missions with excursion <= {ev.EXCURSION_LIMIT_M:g} m; "
-             f"ended <= {ev.SETTLED_M:g} m):", "",
-             "| attack | controller | n | at attack end | worst after | at mission end | max excursion | "
-             "no excursion | ended inside |", "|---|---|---|---|---|---|---|---|---|"]
-    for e in c.attacks:
-        for ctl in c.controllers:
-            s = by[(ctl, e.name)]
-            n = s.get("missions_attack_ended", 0)
-            if not n:
-                continue
-            lines.append(f"| {e.name} | {ctl} | {n} | {s['error_at_attack_end_mean']:.2f} | "
-                         f"{s['worst_error_after_attack_mean']:.2f} | {s['error_at_mission_end_mean']:.2f} | "
-                         f"{s['excursion_max']:.2f} | {round(s['no_excursion'] * n)}/{n} | "
-                         f"{round(s['mission_end_0p5m'] * n)}/{n} |")
-    return "\n".join(lines) + "\n"
-
-
-def compact_table(summaries: list[dict], controllers: list[str], attacks: list[str]) -> str:
-    """One row per attack, one column per controller; each cell
-    "success 5 m (95% CI) / success 0.5 m / crash / drift mean +- std"."""
-    by = {(s["controller"], s["attack"]): s for s in summaries}
-
-    def cell(s: dict) -> str:
-        lo, hi = s["success_5m_ci95"]
-        d = "-" if s["drift_mean"] is None else f"{s['drift_mean']:.2f} ± {s['drift_std']:.2f} {s['drift_unit']}"
-        return (f"{100 * s['success_5m']:.0f}% ({100 * lo:.0f}-{100 * hi:.0f}) / {100 * s['success_0p5m']:.0f}% / "
-                f"{100 * s['crash']:.0f}% / {d}")
-
-    lines = ["| attack | " + " | ".join(controllers) + " |", "|---|" + "---|" * len(controllers)]
-    for a in attacks:
-        lines.append(f"| {a} | " + " | ".join(cell(by[(c, a)]) for c in controllers) + " |")
-    return "\n".join(lines) + "\n"

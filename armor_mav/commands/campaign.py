@@ -11,22 +11,51 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("file", help="campaign TOML (see campaigns/)")
     p.add_argument("--mavlink", action="store_true",
                    help="fly every mission with a real armor-mav sitl + armor-mav connect over UDP loopback")
-    p.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: CPU count)")
+    p.add_argument("--engine", choices=("local", "ray"), default="local",
+                   help="local: a process pool on this machine (default); ray: one Ray task per mission")
+    p.add_argument("--address", default=None,
+                   help="with --engine ray: the Ray cluster to join (HOST:PORT, ray://HOST:PORT or auto; "
+                        "default: start a local Ray)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel worker processes (default: CPU count; with a local Ray, its CPUs)")
     p.add_argument("--missions", type=int, default=None, help="missions per cell (overrides the file)")
     p.add_argument("--out", default=None, help="output folder (default runs/campaign-NAME)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the campaign in OUT/missions.jsonl: fly only what it does not hold (or failed)")
+    p.add_argument("--report-only", action="store_true",
+                   help="fly nothing: rebuild the tables and figures from OUT/missions.jsonl")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from training.campaign import load_campaign, run_campaign
+    from training.campaign import load_campaign
+    from training.campaign_engines import check_engine, run_campaign
+    from training.campaign_results import build_report
 
     if args.workers is not None and args.workers < 1:
         raise ValueError("--workers must be at least 1")
+    if args.report_only and args.resume:
+        raise ValueError("--report-only flies nothing: drop --resume")
+    check_engine(args.engine, args.address)
     c = load_campaign(args.file, missions=args.missions)
     out = Path(args.out or f"runs/campaign-{c.name}{'-mavlink' if args.mavlink else ''}")
-    report = run_campaign(c, out, workers=args.workers, mavlink=args.mavlink, progress=not args.quiet)
+    if args.report_only:
+        report = build_report(c, out, args.mavlink)
+    else:
+        try:
+            report = run_campaign(c, out, workers=args.workers, mavlink=args.mavlink, progress=not args.quiet,
+                                  engine=args.engine, address=args.address, resume=args.resume)
+        finally:
+            if args.engine == "ray":
+                from training.campaign_ray import shutdown
+
+                shutdown()
     print((out / "results.md").read_text())
     m = report["meta"]
-    print(f"{m['missions_per_minute']} flights/min ({m['mode']}, {m['workers']} workers); results in {out}/")
+    if m["missions_failed"] or m["missions_missing"]:
+        print(f"{m['missions_failed']} missions failed, {m['missions_missing']} not flown")
+    if m["wall_s"] is not None:
+        print(f"{m['missions_per_minute']} flights/min ({m['mode']}, {m['engine']} engine, {m['workers']} workers); "
+              f"results in {out}/")
     return 0
