@@ -98,3 +98,52 @@ def test_bad_campaign_files_are_refused_before_flying(tmp_path, bad, needle):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1
     assert not (tmp_path / "o").exists()
+
+
+def test_a_failed_mission_is_recorded_and_resume_flies_it(campaign_file, in_process, tmp_path, monkeypatch):
+    import training.campaign as tc
+    from training.campaign_results import RESULTS_FILE, ResultsError, read_records
+
+    fly = tc.fly_campaign_mission_in_process
+
+    def crash_on_mission_1(c, controller, k, keep_traces=False):
+        if k == 1 and controller == "pid":
+            raise RuntimeError("simulator crashed")
+        return fly(c, controller, k, keep_traces=keep_traces)
+
+    monkeypatch.setattr(tc, "fly_campaign_mission_in_process", crash_on_mission_1)
+    rep = run_campaign(load_campaign(campaign_file), tmp_path, workers=1, progress=False)
+    assert rep["meta"]["missions_failed"] == 1
+    assert "- pid mission 1: RuntimeError: simulator crashed" in (tmp_path / "results.md").read_text()
+    with pytest.raises(ResultsError, match="--resume"):
+        run_campaign(load_campaign(campaign_file), tmp_path, workers=1, progress=False)
+    monkeypatch.setattr(tc, "fly_campaign_mission_in_process", fly)
+    rep = run_campaign(load_campaign(campaign_file), tmp_path, workers=1, progress=False, resume=True)
+    assert rep["meta"]["missions_failed"] == 0 and len(read_records(tmp_path / RESULTS_FILE)[1]) == 5
+    assert (tmp_path / "results.csv").read_text() == (in_process[1] / "results.csv").read_text()
+    other = campaign_file.parent / "other.toml"
+    other.write_text(SMALL.replace("seed = 500", "seed = 501"))
+    with pytest.raises(ResultsError, match="another campaign"):
+        run_campaign(load_campaign(other), tmp_path, workers=1, progress=False, resume=True)
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--engine", "ray", "--address", "not an address"], "bad --address 'not an address'"),
+    (["--engine", "ray", "--address", "127.0.0.1:1"], "no Ray cluster answers at --address 127.0.0.1:1"),
+    (["--address", "127.0.0.1:6379"], "--address needs --engine ray"),
+    (["--report-only"], "no results file"),
+])
+def test_bad_engine_options_are_one_line_errors(campaign_file, tmp_path, args, needle):
+    if "--engine" in args:
+        pytest.importorskip("ray")
+    r = subprocess.run([sys.executable, "-m", "armor_mav.cli", "campaign", str(campaign_file), "--out",
+                        str(tmp_path / "o"), *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and needle in r.stderr and r.stderr.count("\n") == 1, r.stderr
+
+
+def test_engine_ray_without_ray_says_how_to_install(campaign_file, tmp_path):
+    code = ("import sys; sys.modules['ray'] = None; from armor_mav.cli import main; "
+            f"sys.exit(main(['campaign', {str(campaign_file)!r}, '--engine', 'ray', '--out', {str(tmp_path)!r}]))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == "armor-mav: error: ray is not installed: pip install 'armor-mav[ray]'"

@@ -72,15 +72,17 @@ def run_local(jobs: list[MissionJob], workers: int, on_result: OnResult) -> None
 
 
 def check_engine(engine: str, address: str | None) -> None:
-    """Refuse an unknown engine, ``--address`` without Ray, and Ray when it is not installed."""
+    """Refuse an unknown engine, ``--address`` without Ray or with nothing there, and Ray when it is not installed."""
     if engine not in ENGINES:
         raise ScenarioError(f"unknown engine {engine!r} (expected one of {', '.join(ENGINES)})")
     if address is not None and engine != "ray":
         raise ScenarioError("--address needs --engine ray")
     if engine == "ray":
-        from training.campaign_ray import require_ray
+        from training.campaign_ray import check_address, require_ray
 
         require_ray()
+        if address is not None:
+            check_address(address)
 
 
 def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bool = False, progress: bool = True,

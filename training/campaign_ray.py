@@ -58,8 +58,6 @@ def connect(address: str | None, workers: int) -> int:
     import ray
 
     if not ray.is_initialized():
-        if address is not None:
-            check_address(address)
         try:
             ray.init(address=address, num_cpus=workers if address is None else None, include_dashboard=False,
                      log_to_driver=False, logging_level="ERROR")
