@@ -47,6 +47,27 @@ def last_line(text: str) -> str:
     return lines[-1] if lines else "no output"
 
 
+def _die_with_parent() -> None:
+    """In the child before exec (Linux): SIGTERM it when the thread that started it dies."""
+    if _LIBC is not None:
+        _LIBC.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _libc():
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+
+
+_LIBC = _libc()
+PREEXEC = _die_with_parent if _LIBC is not None else None
+
+
 def stop_process(proc: subprocess.Popen, grace_s: float = 10.0, sig: int = signal.SIGTERM) -> int:
     """Ask ``proc`` to stop with ``sig``, kill it if it is still there after ``grace_s``; its exit status."""
     if proc.poll() is None:
@@ -104,13 +125,16 @@ class SitlProcess:
     - ``scenario``, ``seed``, ``injection``, ``truth_on_companion``, ``quiet``: the SITL's flags.
     - ``extra_args``: further ``armor-mav sitl`` arguments, verbatim.
     - ``cwd``: the SITL's working directory (relative paths in the arguments resolve against it).
+    - ``die_with_parent``: SIGTERM the SITL when the thread that started it dies (Linux), as a campaign
+      worker wants: a killed worker then leaves no lockstep SITL behind.
     """
 
     def __init__(self, *, lockstep: bool = False, lockstep_timeout: float | None = None,
                  scenario: str | Path | None = None, seed: int | None = None, injection: str | None = None,
                  truth_on_companion: bool = False, quiet: bool = False, gcs_link: bool = False,
                  extra_args: Sequence[str] = (), output: Path | None = None, cwd: Path | None = None,
-                 ready_timeout_s: float = 30.0) -> None:
+                 ready_timeout_s: float = 30.0, die_with_parent: bool = False) -> None:
+        self.die_with_parent = die_with_parent
         ports = free_udp_ports(4 if gcs_link else 2)
         self.api_bind, self.api_remote = ports[0], ports[1]
         self.gcs_bind, self.gcs_remote = (ports[2], ports[3]) if gcs_link else (None, None)
@@ -151,7 +175,7 @@ class SitlProcess:
             self.output_path = Path(name)
         self._out = open(self.output_path, "w")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen(self.command, stdout=self._out, stderr=subprocess.STDOUT, cwd=self.cwd,
-                                     env=child_env())
+                                     env=child_env(), preexec_fn=PREEXEC if self.die_with_parent else None)
         deadline = time.monotonic() + self.ready_timeout_s
         while READY_LINE not in self.output():
             if self.proc.poll() is not None:
@@ -229,8 +253,10 @@ class ConnectRun:
 
 def run_connect(sitl: SitlProcess, controller: str, *, goal: Sequence[float], log_dir: Path,
                 takeoff: float | None = None, fly_for: float | None = None, weights_dir: str | Path | None = None,
-                quiet: bool = True, timeout_s: float = 300.0, extra_args: Sequence[str] = ()) -> ConnectRun:
-    """Fly ``sitl`` with ``armor-mav connect`` to the end; its output is captured, its log kept in ``log_dir``.
+                quiet: bool = True, timeout_s: float = 300.0, extra_args: Sequence[str] = (),
+                die_with_parent: bool = False) -> ConnectRun:
+    """Fly ``sitl`` with ``armor-mav connect`` to the end; its output is captured, its log kept in ``log_dir``
+    (``die_with_parent``: as :class:`SitlProcess`).
 
     Raises ``subprocess.TimeoutExpired`` (connect killed) after ``timeout_s`` wall seconds.
     """
@@ -238,7 +264,8 @@ def run_connect(sitl: SitlProcess, controller: str, *, goal: Sequence[float], lo
     before = set(log_dir.glob("*.mcap"))
     cmd = connect_command(sitl.connect_url, controller, goal=goal, takeoff=takeoff, fly_for=fly_for, log_dir=log_dir,
                           weights_dir=weights_dir, quiet=quiet, extra_args=extra_args)
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=child_env())
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=child_env(),
+                       preexec_fn=PREEXEC if die_with_parent else None)
     new = sorted(set(log_dir.glob("*.mcap")) - before, key=lambda f: (f.stat().st_mtime, f.name))
     return ConnectRun(p.returncode, p.stdout, p.stderr, tuple(new), sitl.proc.poll() if sitl.proc else None,
                       sitl.output())

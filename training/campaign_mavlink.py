@@ -74,9 +74,9 @@ def fly_campaign_flight_over_mavlink(c, controller: str, k: int, schedule: Attac
     if c.until_attack_end and schedule.specs:
         fly_for = min(fly_for, max(s.end for s in schedule.specs))
     with SitlProcess(lockstep=True, lockstep_timeout=0, seed=c.seed + k, injection=c.injection, scenario=scen,
-                     truth_on_companion=True, quiet=True) as sitl:
+                     truth_on_companion=True, quiet=True, die_with_parent=True) as sitl:
         run = run_connect(sitl, controller, goal=goal, takeoff=alt, fly_for=fly_for, log_dir=logs,
-                             timeout_s=20 * c.episode_s + 120)
+                          timeout_s=20 * c.episode_s + 120, die_with_parent=True)
     try:
         log = run.flight_log()
     except LaunchError as e:
