@@ -25,6 +25,10 @@ Each mission is flown once without attack (the drift reference, and the "none" r
 once per attack. In-process mode uses the simulator directly (``training.evaluate.fly``);
 ``--mavlink`` mode flies every mission with a real ``armor-mav sitl`` process and a real
 ``armor-mav connect`` daemon over UDP loopback (``training.campaign_mavlink``).
+
+:func:`fly_mission` flies one mission into one record of the results file
+(``training.campaign_results``); ``training.campaign_engines`` runs them on a local pool or on Ray
+(``docs/campaigns.md``).
 """
 
 from __future__ import annotations

@@ -112,9 +112,11 @@ def run_campaign(c: Campaign, out: Path, workers: int | None = None, mavlink: bo
     t0 = time.time()
     try:
         if engine == "ray":
-            from training.campaign_ray import run_on_ray
+            from training.campaign_ray import connect, run_on_ray
 
-            workers = run_on_ray(jobs, on_result, address=address, workers=workers)
+            workers = connect(address, workers)
+            bar.running = min(workers, len(jobs))
+            run_on_ray(jobs, on_result, address=address, workers=workers)
         else:
             run_local(jobs, workers, on_result)
     finally:
