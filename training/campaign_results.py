@@ -84,11 +84,10 @@ class ResultsFile:
         if records and not resume:
             raise ResultsError(f"{self.path} already holds {len(latest(records))} missions: "
                                "--resume to continue it, or another --out")
-        if header is not None and header != key:
+        if records and header != key:
             raise ResultsError(f"{self.path} holds another campaign (its settings differ); use another --out")
         self.done = {m: r for m, r in latest(records).items() if r.get("status") == "done"}
-        self.failed_before = sum(r.get("status") != "done" for r in latest(records).values())
-        if header is None:
+        if not records:  # nothing flown yet: (re)start the file
             out.mkdir(parents=True, exist_ok=True)
             self.path.write_text(json.dumps({"header": key}) + "\n")
 
