@@ -216,7 +216,7 @@ def _worker_init() -> None:
     torch.set_num_threads(1)  # one core per worker: parallelism comes from the worker processes
 
 
-MissionJob = tuple  # (campaign, controller, k, mavlink, keep_traces)
+MissionJob = tuple[Campaign, str, int, bool, bool]  # (campaign, controller, k, mavlink, keep_traces)
 
 
 def fly_mission(job: MissionJob) -> dict:
