@@ -76,9 +76,10 @@ def fly_campaign_flight_over_mavlink(c, controller: str, k: int, schedule: Attac
     dialect = getattr(c, "dialect", "px4")
     boot = ("--boot-delay", "0") if dialect == "ardupilot" else ()  # ready at once, as the PX4 dialect
     with SitlProcess(lockstep=True, lockstep_timeout=0, seed=c.seed + k, injection=c.injection, scenario=scen,
-                     truth_on_companion=True, quiet=True, dialect=dialect, extra_args=boot) as sitl:
+                     truth_on_companion=True, quiet=True, dialect=dialect, extra_args=boot,
+                     die_with_parent=True) as sitl:
         run = run_connect(sitl, controller, goal=goal, takeoff=alt, fly_for=fly_for, log_dir=logs,
-                             timeout_s=20 * c.episode_s + 120)
+                          timeout_s=20 * c.episode_s + 120, die_with_parent=True)
     try:
         log = run.flight_log()
     except LaunchError as e:
