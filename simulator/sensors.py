@@ -81,6 +81,10 @@ class SensorConfig:
                    flow_scale_std=0.0, flow_bias_std=0.0, range_std=0.0, flow_dropouts_per_s=0.0, flow_std=0.03)
 
 
+# The error models by name (``armor-mav sitl --sensors``): the default, and the earlier white-noise-only one.
+SENSOR_MODELS = {"realistic": SensorConfig, "white": SensorConfig.white}
+
+
 @dataclass
 class SensorReadings:
     """Latest reading of each sensor and whether it is new this physics step."""

@@ -14,6 +14,7 @@ SMALL = """
 name = "t"
 missions = 2
 seed = 500
+sensors = "white"      # in-process and MAVLink flights take off at different times: the same noise only if white
 injection = "observation"
 episode_s = 15.0
 controllers = ["pid", "baseline-rl"]

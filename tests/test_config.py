@@ -167,7 +167,8 @@ def test_student_resolves_to_the_untyped_values_and_builds_the_same_network():
     before = models.TrackingStudent(int(sc["hidden"]), teacher.latent, float(sc["delta_gain"]), teacher.hidden,
                                     lagged_actions=bool(sc.get("action_lags", 0)),
                                     gps_velocity=bool(sc.get("gps_velocity", False)),
-                                    attack_gate=bool(sc.get("attack_gate", False)))
+                                    attack_gate=bool(sc.get("attack_gate", False)),
+                                    evidence=bool(sc.get("evidence", False)))
     torch.manual_seed(5)
     after = new_student(new.student, teacher)
     assert after.arch() == before.arch()

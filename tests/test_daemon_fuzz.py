@@ -77,7 +77,7 @@ def _finite_setpoints(fd) -> int:
 def test_fuzz_the_daemon_port_during_a_flight(tmp_path, record_property):
     datagrams = daemon_datagrams()
     assert len(datagrams) >= 10_000
-    sitl = Sitl(tmp_path / "sitl.log", "--truth-on-companion", "--seed", "8")
+    sitl = Sitl(tmp_path / "sitl.log", "--truth-on-companion", "--seed", "8", "--sensors", "white")
     try:
         d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "3", "--goal=4,0,-3",
                    "--fly-for", str(FUZZ_S + 5))

@@ -17,6 +17,7 @@ from armor_mav import observation as oc
 from armor_mav import replay
 from armor_mav.daemon.controller_adapter import load
 from simulator.attacks import load_scenario
+from simulator.sensors import SensorConfig
 from training.campaign_mavlink import fly_campaign_flight_over_mavlink
 from training.common import make_env
 
@@ -48,6 +49,7 @@ def _in_process(c, schedule):
 
     ctl = load_controller("pid-ekf")
     env.unwrapped.with_evidence = True
+    env.unwrapped.sensor_config = SensorConfig.white()
     env.reset(seed=c.seed)
     env.unwrapped.forced_schedule = schedule
     obs, info = env.reset(seed=c.seed)
@@ -72,8 +74,9 @@ def test_evidence_agrees_in_process_and_over_mavlink(tmp_path):
     scen = tmp_path / "gps.toml"
     scen.write_text(SCENARIO)
     schedule = load_scenario(scen)
+    # white-noise sensors on both sides: a wandering GPS's realisation depends on when each flight took off
     c = SimpleNamespace(seed=1000, injection="estimator", episode_s=30.0, setpoint_base="control",
-                        until_attack_end=True)
+                        until_attack_end=True, sensors="white")
     t_env, err_env, valid_env = _in_process(c, schedule)
     row = fly_campaign_flight_over_mavlink(c, "pid-ekf", 0, schedule, tmp_path)
     fl = replay.load(row["log"])

@@ -67,7 +67,7 @@ def test_sitl_gps_spoof_in_the_estimator_trips_the_fence_on_flow_evidence(tmp_pa
     scenario.write_text('name = "drift"\nreference = "arming"\n[[attack]]\nfamily = "gps"\nmagnitude = 20.0\n'
                         'direction = [1.0, 0.0, 0.0]\nrate = 1.0\nstart = 8.0\nduration = 60.0\n')
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3", "--injection",
-                "estimator", "--scenario", str(scenario))
+                "estimator", "--scenario", str(scenario), "--sensors", "white")
     try:
         d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "4", "--goal=6,0,-4", "--fly-for", "40",
                    "--fence-radius", "10")

@@ -37,7 +37,7 @@ def _setpoint(c, x: float, y: float, z: float, frame: int = M.MAV_FRAME_LOCAL_NE
 
 @pytest.fixture
 def gcs(tmp_path):
-    s = Sitl(tmp_path / "sitl.log", "--speed", "4", "--seed", "2")
+    s = Sitl(tmp_path / "sitl.log", "--speed", "4", "--seed", "2", "--sensors", "white")  # mechanics: white noise
     c = s.connect("api")
     yield s, c
     c.close()

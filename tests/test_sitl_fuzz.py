@@ -224,7 +224,7 @@ def _send_all(datagrams, ports: tuple[int, int], seconds: float) -> None:
 def test_fuzz_both_ports_during_an_offboard_flight(tmp_path, record_property):
     datagrams = fuzz_datagrams()
     assert len(datagrams) >= 10_000
-    sitl = Sitl(tmp_path / "sitl.log", "--speed", "1")
+    sitl = Sitl(tmp_path / "sitl.log", "--speed", "1", "--sensors", "white")
     api = sitl.connect("api")
     gcs = sitl.connect("gcs", source_system=246)
     streamer = Streamer(sitl.api_bind)

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from simulator.attacks import AttackSchedule, ScenarioError, schedule_from_dict
+from simulator.sensors import SENSOR_MODELS
 from training import evaluate as ev
 from training.toml_tables import read_toml
 
@@ -84,6 +85,7 @@ class Campaign:
     carrot_m: float | None = None  # fly behind a lookahead carrot this far ahead (None: straight at the goal)
     carrot_step_m: float = 5.0  # the carrot moves on once the vehicle is this much closer than carrot_m
     ranges: str = "paper"  # "extended": attack magnitudes from the extended research table
+    sensors: str = "realistic"  # the sensor error model (simulator.sensors.SENSOR_MODELS): realistic or white
     plots: list[str] = field(default_factory=list)  # "trajectories", "errors"
     plot_missions: int = 3  # missions whose traces the plots draw
     source: str = ""  # the file read
@@ -139,6 +141,7 @@ def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
                  fly_on=bool(data.get("fly_on", False)), goal_distance=_goal_distance(path, data),
                  carrot_m=float(data["carrot_m"]) if "carrot_m" in data else None,
                  carrot_step_m=float(data.get("carrot_step_m", 5.0)), ranges=ranges,
+                 sensors=str(data.get("sensors", "realistic")),
                  plots=list(data.get("plots", [])),
                  plot_missions=int(data.get("plot_missions", 3)),
                  source=str(path))
@@ -146,6 +149,8 @@ def load_campaign(path: str | Path, missions: int | None = None) -> Campaign:
         raise ScenarioError(f"{path.name}: injection must be 'estimator' or 'observation'")
     if c.missions < 1:
         raise ScenarioError(f"{path.name}: missions must be at least 1")
+    if c.sensors not in SENSOR_MODELS:
+        raise ScenarioError(f"{path.name}: sensors must be one of {', '.join(SENSOR_MODELS)}, got {c.sensors!r}")
     if c.carrot_m is not None and not 0.0 <= c.carrot_step_m < c.carrot_m:
         raise ScenarioError(f"{path.name}: carrot_m must be positive and carrot_step_m in [0, carrot_m)")
     for p in c.plots:
@@ -177,9 +182,10 @@ def _env_and_controller(c: Campaign, controller: str):
     from armor_mav.controllers import load_controller
     from training.common import make_env
 
-    key = (c.injection, c.episode_s, c.setpoint_base, c.goal_distance)
+    key = (c.injection, c.episode_s, c.setpoint_base, c.goal_distance, c.sensors)
     if key not in _cache:
         env = make_env(ev.env_settings(c.injection, c.setpoint_base, c.episode_s, c.goal_distance))
+        env.unwrapped.sensor_config = SENSOR_MODELS[c.sensors]()
         env.reset(seed=c.seed)  # as evaluate does: the first reset seeds the simulator
         _cache[key] = env
     ck = ("ctl", controller, c.carrot_m, c.carrot_step_m)

@@ -75,6 +75,8 @@ def fly_campaign_flight_over_mavlink(c, controller: str, k: int, schedule: Attac
         fly_for = min(fly_for, max(s.end for s in schedule.specs))
     dialect = getattr(c, "dialect", "px4")
     boot = ("--boot-delay", "0") if dialect == "ardupilot" else ()  # ready at once, as the PX4 dialect
+    sensors = getattr(c, "sensors", "realistic")
+    boot += ("--sensors", sensors) if sensors != "realistic" else ()
     with SitlProcess(lockstep=True, lockstep_timeout=0, seed=c.seed + k, injection=c.injection, scenario=scen,
                      truth_on_companion=True, quiet=True, dialect=dialect, extra_args=boot,
                      die_with_parent=True) as sitl:

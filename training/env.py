@@ -98,6 +98,8 @@ class GoalReachEnv(gym.Env):
         # E_t in info["evidence"] (observation contract) only when a caller sets this: it costs a sixth of a step,
         # and only controllers that read E_t need it (evaluation sets it for them)
         self.with_evidence = False
+        # the sensor error model of the simulations it builds (None: the default, simulator.sensors.SensorConfig)
+        self.sensor_config = None
         self.attack = parse_attack(attack)
         self.families = tuple(families or (f for f in FAMILIES if f not in EVALUATION_ONLY))
         self.p_no_attack = 1.0 / (len(self.families) + 1) if p_no_attack is None else p_no_attack
@@ -143,7 +145,8 @@ class GoalReachEnv(gym.Env):
         if mode == "mixed":  # each flight draws where attacks act (a student that must work in both)
             mode = INJECTIONS[int(rng.integers(len(INJECTIONS)))]
         if mode not in self._sims:
-            self._sims[mode] = Simulation(self.airframe, seed=int(rng.integers(2**31)), injection=mode)
+            self._sims[mode] = Simulation(self.airframe, seed=int(rng.integers(2**31)), injection=mode,
+                                          sensor_config=self.sensor_config)
         self.sim = self._sims[mode]
         alt = float(rng.uniform(4.0, 8.0))
         heading = rng.uniform(0, 2 * math.pi)

@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--injection", choices=("estimator", "observation"), default="estimator",
                    help='where attacks act (docs/design.md, "Where attacks act"); default estimator')
+    s.add_argument("--sensors", choices=("realistic", "white"), default="realistic",
+                   help="sensor error model (simulator/README.md): realistic (default: wandering GPS, IMU biases, flow "
+                        "errors and dropouts) or white (white noise only, the earlier model)")
     s.add_argument("--api-link", default="14580:14540", metavar="BIND:REMOTE",
                    help="companion/offboard link ports (default 14580:14540)")
     s.add_argument("--gcs-link", default="18570:14550", metavar="BIND:REMOTE",
@@ -83,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = SitlConfig(airframe=args.airframe, speed=args.speed, lockstep=args.lockstep,
                      lockstep_period=args.lockstep_period, lockstep_timeout=args.lockstep_timeout,
                      scenario=args.scenario, home=parse_home(args.home) if args.home else DEFAULT_HOME,
-                     seed=args.seed, injection=args.injection, links=tuple(links), duration=args.duration,
+                     seed=args.seed, injection=args.injection, sensors=args.sensors, links=tuple(links),
+                     duration=args.duration,
                      log=None if args.quiet else stdout_log, signing_key=key, boot_delay=boot_delay,
                      dialect=args.dialect, wait_for_client=ardupilot and not args.no_wait)
     server = SitlServer(cfg)

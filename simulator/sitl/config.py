@@ -28,6 +28,7 @@ class SitlConfig:
     home: GeoOrigin = DEFAULT_HOME
     seed: int = 0
     injection: str = "estimator"
+    sensors: str = "realistic"  # the sensor error model (simulator.sensors.SENSOR_MODELS)
     links: tuple[LinkSpec, ...] = field(default_factory=default_links)
     duration: float | None = None  # stop after this much simulated time
     boot_delay: float = 0.0  # simulated s without a position estimate; arming refused for twice that (boot.py)

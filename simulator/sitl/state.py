@@ -10,6 +10,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from simulator.attacks import AttackSchedule, load_scenario
+from simulator.sensors import SENSOR_MODELS
 from simulator.sitl.attack_control import AttackControl
 from simulator.sitl.boot import Boot
 from simulator.sitl.config import SitlConfig
@@ -51,7 +52,7 @@ def build_state(cfg: SitlConfig, params: tuple[ParamSpec, ...] = PARAMS, bytewis
     """The simulation reset with ``cfg``'s seed and scenario, the dialect's parameter table (``params``,
     ``bytewise`` INT32 encoding), default streams (``rates``) and boot (PX4's by default)."""
     schedule = load_scenario(cfg.scenario) if cfg.scenario else AttackSchedule()
-    sim = Simulation(cfg.airframe, seed=cfg.seed, injection=cfg.injection)
+    sim = Simulation(cfg.airframe, seed=cfg.seed, injection=cfg.injection, sensor_config=SENSOR_MODELS[cfg.sensors]())
     sim.reset(cfg.seed, schedule=schedule)
     table = ParamTable(params, bytewise)
     return SitlState(sim=sim, origin=cfg.home, params=table, attacks=AttackControl(sim, table, cfg.seed),
