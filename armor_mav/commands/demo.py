@@ -3,7 +3,7 @@
 By default: start ``armor-mav sitl`` in estimator injection (the spoof fools the autopilot's own
 estimator, as a real GPS spoofer does), fly the shipped ARMOR to a goal about 54 m away with
 ``armor-mav connect`` while a scripted ground station spoofs GPS mid-leg with MAV_CMD_INJECT_FAILURE
-and later ends it, then the plain PID through the same attack, and print both outcomes
+and later ends it, then the classical pid-ekf and the plain PID through the same attack, and print the outcomes
 (:mod:`armor_mav.demo_flight`); the MCAP logs and replay PNGs stay in ``--out``. ``--scripted`` flies the
 emulated autopilot alone in-process (no MAVLink, no learned controller).
 """
@@ -20,7 +20,8 @@ from armor_mav import __version__
 def register(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("demo", help="ARMOR vs PID through a GPS spoof of the autopilot's estimator (or --scripted)")
     d.add_argument("--out", default="logs/demo", help="where the flight logs and plots go (default logs/demo)")
-    d.add_argument("--controllers", default="armor,pid", help="comma-separated, flown in this order")
+    d.add_argument("--controllers", default="armor,pid-ekf,pid",
+                   help="comma-separated, flown in this order (default: ARMOR, the classical pid-ekf, the plain PID)")
     d.add_argument("--fly-for", type=float, default=None, help="seconds in control per flight (default 60)")
     d.add_argument("--scripted", action="store_true",
                    help="instead: a scripted in-process flight of the emulated autopilot")
