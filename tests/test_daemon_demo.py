@@ -9,13 +9,13 @@ from armor_mav.demo_flight import SCENARIO, run_demo
 def test_demo_flight_pid_observation_injection_scenario(tmp_path):
     """The paper's setting, from a scenario file: only what the companion reads is spoofed."""
     lines: list[str] = []
-    (r,) = run_demo(tmp_path, controllers=("pid",), fly_for=12.0, printer=lines.append, scenario=SCENARIO,
+    (r,) = run_demo(tmp_path, controllers=("pid",), fly_for=20.0, printer=lines.append, scenario=SCENARIO,
                     injection="observation", goal=(20.0, 0.0, -5.0))
     assert r.exit_code == 0 and r.log.is_file() and (tmp_path / "pid.png").stat().st_size > 10_000
     w = r.summary["attacks"]
     assert len(w) == 1 and w[0]["sensor"] == "gps" and "gps drift 15 m" in w[0]["text"]
     # the spoof drags the plain PID away from the goal while it believes it is there
-    assert r.summary["final_error_est_m"] < 1.5 and r.true_error_end_m > 1.5, r.summary
+    assert r.summary["final_error_est_m"] < 2.0 and r.true_error_end_m > 3.0, r.summary
     assert any(line.startswith("pid ") for line in lines) and "attack announced by the SITL" in lines[-1]
     assert r.log.name.startswith("pid-")  # named after the controller that flew
     comparison = tmp_path / "comparison.png"  # beside the per-flight PNG, its path printed

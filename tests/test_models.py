@@ -34,7 +34,7 @@ def test_shipped_weights_exist_and_load_with_weights_only():
         for key in ("command", "seed", "git_revision", "timesteps", "wall_time_s", "final_metrics"):
             assert key in rec, (p.name, key)
         weight_files.load_weights(p)
-    assert sum(p.stat().st_size for p in weight_files.WEIGHTS_DIR.iterdir()) < 5_000_000
+    assert sum(p.stat().st_size for p in weight_files.WEIGHTS_DIR.iterdir()) < 6_000_000  # a few MB, armor-v1 included
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -137,10 +137,10 @@ def test_weight_file_names_stay_importable_from_models():
 
 
 def test_shipped_armor_record_with_the_old_action_lags_key_loads_as_lagged_actions():
-    """armor.pt was written when the option was an int ``action_lags``: it still loads, as ``lagged_actions``."""
-    rec = json.loads((weight_files.WEIGHTS_DIR / "armor.json").read_text())
+    """armor-v1.pt was written when the option was an int ``action_lags``: it still loads, as ``lagged_actions``."""
+    rec = json.loads((weight_files.WEIGHTS_DIR / "armor-v1.json").read_text())
     assert rec["architecture"]["student"].get("action_lags") == 1  # the shipped record keeps its old key
-    mods, _ = weight_files.load_weights(weight_files.WEIGHTS_DIR / "armor.pt")
+    mods, _ = weight_files.load_weights(weight_files.WEIGHTS_DIR / "armor-v1.pt")
     student = mods["student"]
     assert isinstance(student, models.TrackingStudent) and student.lagged_actions is True
     assert student.arch()["lagged_actions"] is True and "action_lags" not in student.arch()
