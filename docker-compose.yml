@@ -12,8 +12,8 @@ services:
   sitl:
     build: .
     image: armor-mav:latest
-    # --injection observation: the spoof hits what the companion reads, as in `armor-mav demo`
-    # (ARMOR's training setting); drop it to spoof the autopilot's own estimator as well.
+    # --injection observation: the spoof hits only what the companion reads (the paper's setting); drop it
+    # to spoof the autopilot's own estimator as well, as a real GPS spoofer does (`armor-mav demo`'s default).
     command: ["sitl", "--scenario", "simulator/scenarios/gps_drift.toml", "--injection", "observation",
               "--truth-on-companion", "--seed", "1"]
     stop_signal: SIGTERM
