@@ -80,7 +80,8 @@ def _garbage_frames(rng: random.Random, mav, stranger) -> list[bytes]:
 
 def test_pid_flies_to_goal_through_garbage_and_logs(tmp_path):
     """Lockstep SITL + pid: arrives at the goal while fed garbage; the MCAP reads back and replays."""
-    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "2")
+    # white-noise sensors: the test is about garbage on the link, not about one draw of the GPS wander
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "2", "--sensors", "white")
     mission = tmp_path / "mission.toml"
     mission.write_text("acceptance_radius = 0.8\nwaypoints = [[4.0, 0.0, -4.0], [8.0, 4.0, -4.0]]\n")
     rng, mav = random.Random(5), mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -337,7 +338,7 @@ def test_armor_flies_to_goal_and_replays_exactly(tmp_path):
         sitl.stop()
     fl = replay.load(d.mcap())
     s = replay.summarize(fl)
-    assert s["final_error_true_m"] < 1.5, s
+    assert s["final_error_true_m"] < 3.0, s  # at the goal, within the GPS receiver's wander
     assert {"mu", "sigma", "attack_probs"} <= set(fl.ticks[-1]) and len(fl.ticks[-1]["mu"]) == 20
     from armor_mav.daemon.controller_adapter import load
 

@@ -80,7 +80,7 @@ def _forged_frames() -> list[bytes]:
 
 def test_forged_stream_neither_steers_nor_ends_nor_takes_over_the_flight(tmp_path):
     """The measured attack: forged LOCAL_POSITION_NED/ATTITUDE/HEARTBEAT as system 1 from another process."""
-    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3")
+    sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3", "--sensors", "white")
     try:
         d = Daemon(sitl, tmp_path, "--controller", "pid", "--takeoff", "4", "--goal=6,0,-4", "--fly-for", "12")
         wait_until_found(d)
