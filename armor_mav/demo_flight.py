@@ -16,6 +16,7 @@ a replay PNG per flight and one figure comparing the controllers on the attack (
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,16 +57,11 @@ def fly_demo_flight(controller: str, out_dir: Path, goal=GOAL, takeoff: float = 
     extra = ("--carrot", f"{carrot_m:g}") if carrot_m else ()
     with SitlProcess(lockstep=True, scenario=scenario, seed=seed, injection=injection, truth_on_companion=True,
                      quiet=True, gcs_link=scenario is None) as sitl:
-        gcs = SpoofingGroundStation(sitl.gcs_remote, gcs_plan) if scenario is None else None
-        if gcs is not None:
-            gcs.__enter__()
-        try:
+        gcs = SpoofingGroundStation(sitl.gcs_remote, gcs_plan) if scenario is None else contextlib.nullcontext()
+        with gcs:
             run = run_connect(sitl, controller, goal=goal, takeoff=takeoff, fly_for=fly_for,
                               log_dir=Path(out_dir) / controller, weights_dir=weights_dir, quiet=quiet,
                               timeout_s=timeout, extra_args=extra)
-        finally:
-            if gcs is not None:
-                gcs.__exit__(None, None, None)
     log = run.flight_log()
     fl = replay.load(log)
     s = replay.summarize(fl)
