@@ -9,10 +9,11 @@ itself once it is that close).
 The carrot only ever moves towards the goal, and only once that brings it at least ``step_m`` nearer
 (``step_m = 0``: every step). Progress is judged by the carrot, not by the vehicle's distance to it: a
 controller that corrects a spoofed position parks its estimate an offset away from the carrot, and a
-carrot waiting for the estimate to arrive would stall it. A controller that reports ``recon`` in its act
-info (the student: its estimate of the clean O_t, in ``OBS_SCALE`` units) has the carrot placed from the
-position it believes true; for the others a spoofed offset pointing backwards along the leg by more than
-about ``lookahead_m - step_m`` stalls the carrot until the spoof ends.
+carrot waiting for the estimate to arrive would stall it. A controller that reports ``offset`` in its act
+info (pid-ekf and armor-ekf: the spoofed offset their filter measures, m) or ``recon`` (the student: its
+estimate of the clean O_t, in ``OBS_SCALE`` units) has the carrot placed from the position it believes true;
+for the others a spoofed offset pointing backwards along the leg by more than about ``lookahead_m - step_m``
+stalls the carrot until the spoof ends.
 
 Every move is reported to the wrapped controller through ``goal_moved``, exactly as a waypoint switch
 is, so a controller that differences successive observations keeps what it holds (the student's
@@ -94,9 +95,19 @@ class Carrot:
             kwargs["privileged"] = privileged
         action, info = self.inner.act(obs, **kwargs)
         self._acted = True
-        recon = info.get("recon") if isinstance(info, dict) else None
-        if recon is not None and np.shape(recon) == (oc.OBS_DIM,):
-            b = obs[oc.OBS_POS] - np.asarray(recon, np.float64)[oc.OBS_POS] * oc.OBS_SCALE[oc.OBS_POS]
-            if np.all(np.isfinite(b)):
-                self.believed_offset = b
+        self._believe(obs, info)
         return action, info
+
+    def _believe(self, obs: np.ndarray, info: object) -> None:
+        """Take the wrapped controller's estimate of the spoofed offset from its act info: ``offset`` (m) where
+        it reports one (pid-ekf, armor-ekf: their filter's), else what ``recon`` implies."""
+        if not isinstance(info, dict):
+            return
+        if np.shape(info.get("offset")) == (3,):
+            b = np.asarray(info["offset"], np.float64)
+        elif np.shape(info.get("recon")) == (oc.OBS_DIM,):
+            b = obs[oc.OBS_POS] - np.asarray(info["recon"], np.float64)[oc.OBS_POS] * oc.OBS_SCALE[oc.OBS_POS]
+        else:
+            return
+        if np.all(np.isfinite(b)):
+            self.believed_offset = b

@@ -16,6 +16,11 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   value from the last instant the CUSUM was zero (the change-time estimate), so the offset
   ``p_estimate - p_flow - b`` is the whole spoof since the change. The alarm clears once the CUSUM is
   below half its threshold and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
+* Estimator reset: when the alarm holds and the estimate jumps in one step (a position change its velocity
+  does not explain, larger than ``reset_m``) so that the offset shrinks to less than ``reset_fraction`` of what
+  it was, the estimator has gone back to a GPS it trusts again (the spoof has stopped): the alarm clears at
+  once and the filter starts afresh from there. What is left of the offset then is the dead-reckoning error,
+  and holding it would fly the vehicle away from the goal after the attack.
 
 Without a valid flow block the filter dead-reckons on the estimate's own velocity: it detects nothing
 and holds whatever offset it had.
@@ -45,6 +50,8 @@ class SpoofDetectorConfig:
     jump_s: float = 2.0  # ...measured against an anchor with this (short) time constant
     anchor_s: float = 20.0  # time constant of the anchor while nothing is suspected
     flow_bias_s: float = 20.0  # time constant of the flow-bias estimate while nothing is suspected
+    reset_m: float = 2.5  # a one-step estimate jump at least this large, while the alarm holds...
+    reset_fraction: float = 0.5  # ...that leaves less than this fraction of the offset: the estimator reset
     clear_m: float = 1.5  # the alarm clears once the offset stays under this (about the GPS wander)...
     clear_s: float = 3.0  # ...for this long, with the CUSUM at zero
 
@@ -61,6 +68,7 @@ class SpoofDetector:
         self.anchor = np.zeros(2)
         self.fast_anchor: np.ndarray | None = None
         self.flow_bias = np.zeros(2)
+        self.prev_pos: np.ndarray | None = None
         self.anchor_at_zero = np.zeros(2)
         self.residual = np.zeros(2)
         self.cusum = 0.0
@@ -70,8 +78,11 @@ class SpoofDetector:
 
     def goal_moved(self, shift_ned: np.ndarray) -> None:
         """O_t positions moved by ``shift_ned``: move the dead-reckoned position with them."""
+        shift = np.asarray(shift_ned, dtype=float)[:2]
         if self.p_flow is not None:
-            self.p_flow = self.p_flow + np.asarray(shift_ned, dtype=float)[:2]
+            self.p_flow = self.p_flow + shift
+        if self.prev_pos is not None:
+            self.prev_pos = self.prev_pos + shift
 
     def step(self, obs: np.ndarray, evidence: np.ndarray | None) -> np.ndarray:
         """Advance one step; returns the offset to add to the goal (zero while nothing is suspected)."""
@@ -87,6 +98,8 @@ class SpoofDetector:
             v_flow = v_flow + self.flow_bias
         else:
             v_flow = vel[:2]
+        jump = 0.0 if self.prev_pos is None else float(np.hypot(*(pos - self.prev_pos - vel[:2] * c.dt)))
+        self.prev_pos = pos.copy()
         if self.p_flow is None:
             self.p_flow = pos.copy()
         else:
@@ -106,7 +119,10 @@ class SpoofDetector:
                 self.alarm, self.calm_s = True, 0.0
                 self.anchor = self.anchor_at_zero.copy()
         if self.alarm:
-            self.offset = d - self.anchor
+            before, self.offset = self.offset, d - self.anchor
+            if jump > c.reset_m and np.hypot(*self.offset) < c.reset_fraction * np.hypot(*before):
+                self._restart(d)
+                return np.zeros(2)
             calm = self.cusum < 0.5 * c.cusum_threshold and float(np.hypot(*self.offset)) < c.clear_m
             self.calm_s = self.calm_s + c.dt if calm else 0.0
             if self.calm_s >= c.clear_s:
@@ -114,3 +130,9 @@ class SpoofDetector:
                 self.anchor_at_zero = self.anchor.copy()
                 self.fast_anchor = d.copy()
         return self.offset if self.alarm else np.zeros(2)
+
+    def _restart(self, d: np.ndarray) -> None:
+        """The estimator went back to the truth: clear the alarm and start the offset afresh from residual ``d``."""
+        self.alarm, self.offset, self.cusum, self.calm_s = False, np.zeros(2), 0.0, 0.0
+        self.anchor, self.anchor_at_zero, self.fast_anchor = d.copy(), d.copy(), d.copy()
+        self.residual = np.zeros(2)

@@ -5,7 +5,9 @@
     action, info = ctl.act(obs)      # obs: float32[12] O_t; action in [-1, 1]^3
     action, info = ctl.act(obs, evidence=e)  # controllers with ``needs_evidence`` also read E_t
 
-Names: ``armor`` (student LSTM + policy; the shipped student reads E_t as well), ``armor-v1`` (the earlier
+Names: ``armor`` (student LSTM + policy; the shipped student reads E_t as well), ``armor-ekf`` (the same
+networks flying the position the classical offset filter of :mod:`armor_mav.classical` believes true: the filter
+owns the GPS offset and the GPS verdict, the networks everything else), ``armor-v1`` (the earlier
 student, trained in observation injection on white-noise sensors, O_t only), ``armor-teacher`` (needs
 ``act(obs, privileged=X_t)``),
 ``baseline-rl``, ``rarl``, ``hrp``, ``pid`` (the autopilot heading straight for the goal),
@@ -43,10 +45,11 @@ if TYPE_CHECKING:
 
     from armor_mav import models
 
-_WEIGHT_FILE = {"armor": "armor", "armor-v1": "armor-v1", "armor-teacher": "armor", "baseline-rl": "baseline-rl",
-                "rarl": "rarl", "hrp": "hrp", "armor-zs-gps": "armor-zs-gps", "armor-zs-gyro": "armor-zs-gyro"}
+_WEIGHT_FILE = {"armor": "armor", "armor-ekf": "armor", "armor-v1": "armor-v1", "armor-teacher": "armor",
+                "baseline-rl": "baseline-rl", "rarl": "rarl", "hrp": "hrp", "armor-zs-gps": "armor-zs-gps",
+                "armor-zs-gyro": "armor-zs-gyro"}
 # Controllers that step numpy copies of their networks whichever file they load: .pt and .npz give the same actions.
-SAME_ON_BOTH_FORMATS = ("armor", "armor-v1", "armor-zs-gps", "armor-zs-gyro")
+SAME_ON_BOTH_FORMATS = ("armor", "armor-ekf", "armor-v1", "armor-zs-gps", "armor-zs-gyro")
 FORMATS = ("pt", "npz")
 
 
@@ -131,10 +134,16 @@ class PidEkfController(Controller):
         rel[:2] -= off  # the estimate must reach goal + offset for the vehicle to reach the goal
         a = np.clip(-rel / oc.ACTION_SCALE, -1.0, 1.0)
         det = self.detector
-        p_gps = 1.0 if det.alarm else 0.5 * min(1.0, det.cusum / det.cfg.cusum_threshold)
+        p_gps = gps_probability(det)
         probs = dict.fromkeys(oc.ATTACK_CLASSES, 0.0)
         probs["none"], probs["gps"] = 1.0 - p_gps, p_gps
         return a, {"attack_probs": probs, "offset": [float(off[0]), float(off[1]), 0.0], "cusum": det.cusum}
+
+
+def gps_probability(det: SpoofDetector) -> float:
+    """The detector's verdict as a GPS attack probability: 1 while its alarm holds, else at most 0.5 (the CUSUM's
+    share of its threshold), so the daemon's alert (threshold above 0.5) follows the alarm."""
+    return 1.0 if det.alarm else 0.5 * min(1.0, det.cusum / det.cfg.cusum_threshold)
 
 
 def _no_grad() -> Any:
@@ -238,38 +247,66 @@ class TeacherController(Controller):
 class ArmorController(Controller):
     """Deployed ARMOR: the LSTM student's latent (mu, sigma) into the stage I policy.
 
+    With an ``offset_filter`` (``armor-ekf``) the filter runs first on O_t and E_t; the student and the policy then
+    read O_t with the filter's horizontal offset taken out of the position, and X_hat's horizontal position offset
+    set to zero (the offset is already out), so they fly an attack-free-looking flight to the true goal. The GPS
+    attack probability is the filter's alarm (:func:`gps_probability`), the other classes the student's head.
+
     It steps numpy copies of the networks (:mod:`armor_mav.inference`, several times faster than torch
     at batch size one); ``student`` and ``policy`` stay available as given (torch modules, or the numpy copies
     when loaded from an .npz file)."""
 
     def __init__(self, student: models.StudentLSTM | models.TrackingStudent | NumpyStudent,
-                 policy: models.Policy | NumpyPolicy, name: str = "armor") -> None:
+                 policy: models.Policy | NumpyPolicy, name: str = "armor",
+                 offset_filter: SpoofDetector | None = None) -> None:
         self.name = name
         self.student, self.policy = student, policy
         self._student = student if isinstance(student, NumpyStudent) else NumpyStudent(student)
         self._policy = policy if isinstance(policy, NumpyPolicy) else NumpyPolicy(policy)
-        self.needs_evidence = self._student.evidence  # a student trained on E_t reads it
+        self.offset_filter = offset_filter
+        if offset_filter is not None and not self._student.tracking:
+            raise ValueError(f"{name}: an offset filter needs a TrackingStudent (its X_hat carries the offset)")
+        # a student trained on E_t reads it, and so does the offset filter
+        self.needs_evidence = self._student.evidence or offset_filter is not None
         self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
+
+    def set_rate(self, hz: float) -> None:
+        """Run at ``hz`` control steps a second (the offset filter integrates over its step)."""
+        if self.offset_filter is not None:
+            self.offset_filter = SpoofDetector(dataclasses.replace(self.offset_filter.cfg, dt=1.0 / hz))
 
     def reset(self) -> None:
         self._student.reset()
+        if self.offset_filter is not None:
+            self.offset_filter.reset()
         self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
 
     def goal_moved(self, shift_ned: np.ndarray) -> None:
         if self._student.prev is not None:
             self._student.prev[oc.OBS_POS] += np.asarray(shift_ned, np.float32)
+        if self.offset_filter is not None:
+            self.offset_filter.goal_moved(shift_ned)
 
     def _act(self, obs, privileged):
         return self._act_evidence(obs, None)
 
     def _act_evidence(self, obs, evidence):
-        feats = evidence_features(obs, evidence) if self.needs_evidence else None
-        out = self._student.step(obs, self.last_action, feats)
+        feats = evidence_features(obs, evidence) if self._student.evidence else None
+        off = self.offset_filter.step(obs, evidence) if self.offset_filter is not None else None
+        if off is not None:  # the student flies the position the filter believes true, as in an attack-free flight
+            obs = obs.copy()
+            obs[0] -= off[0]
+            obs[1] -= off[1]
+        out = self._student.step(obs, self.last_action, feats,
+                                 gps_offset=None if off is None else np.zeros(2))
         a = self._policy(out["features"])
         self.last_action = np.clip(a, -1.0, 1.0).astype(np.float32)
-        probs = 1.0 / (1.0 + np.exp(-out["attack"].astype(np.float64)))
-        return a, {"mu": out["mu"], "sigma": out["sigma"], "recon": out["recon"],
-                   "attack_probs": dict(zip(oc.ATTACK_CLASSES, probs.tolist()))}
+        probs = dict(zip(oc.ATTACK_CLASSES, (1.0 / (1.0 + np.exp(-out["attack"].astype(np.float64)))).tolist()))
+        info = {"mu": out["mu"], "sigma": out["sigma"], "recon": out["recon"], "attack_probs": probs}
+        if off is not None:  # the GPS verdict is the filter's: its alarm is what moves the flown position
+            probs["gps"] = gps_probability(self.offset_filter)
+            info["offset"] = [float(off[0]), float(off[1]), 0.0]
+        return a, info
 
 
 class HrpController(Controller):
@@ -378,15 +415,17 @@ def load_controller(name: str, weights_dir: str | Path | None = None, fmt: str |
 
 
 def _from_weights(name: str, mods: dict, record: dict) -> Controller:
-    need = {"armor": ("student", "policy"), "armor-v1": ("student", "policy"), "armor-teacher": ("teacher", "policy"),
-            "baseline-rl": ("policy",),
-            "rarl": ("policy",), "hrp": ("policy", "critic"), "armor-zs-gps": ("student", "policy"),
+    need = {"armor": ("student", "policy"), "armor-ekf": ("student", "policy"), "armor-v1": ("student", "policy"),
+            "armor-teacher": ("teacher", "policy"), "baseline-rl": ("policy",), "rarl": ("policy",),
+            "hrp": ("policy", "critic"), "armor-zs-gps": ("student", "policy"),
             "armor-zs-gyro": ("student", "policy")}[name]
     missing = [k for k in need if k not in mods]
     if missing:
         raise ValueError(f"weights for {name} lack module(s) {', '.join(missing)}")
     if name == "armor-teacher":
         return TeacherController(mods["teacher"], mods["policy"])
+    if name == "armor-ekf":
+        return ArmorController(mods["student"], mods["policy"], name, offset_filter=SpoofDetector())
     if name in ("armor", "armor-v1", "armor-zs-gps", "armor-zs-gyro"):
         return ArmorController(mods["student"], mods["policy"], name)
     if name == "hrp":

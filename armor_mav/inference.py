@@ -39,6 +39,8 @@ _PI = F32(math.pi)
 DT = 1.0 / oc.CONTROL_HZ
 # scaled velocity x dt -> scaled position
 _V_TO_P = float(DT * oc.OBS_SCALE[oc.OBS_VEL.start] / oc.OBS_SCALE[oc.OBS_POS.start])
+_POS_SCALE_NE = oc.OBS_SCALE[oc.OBS_POS][:2].astype(F32)  # X_hat's horizontal position offset: m per unit
+_BIAS_NE = slice(oc.BIAS_POS_SLICE.start, oc.BIAS_POS_SLICE.start + 2)  # its north and east components
 
 # The students' per-step input (see armor_mav.models.StudentLSTM.step_input): scaled O_t, delta_gain x the scaled
 # change O_t - O_{t-1} (both in O_t's layout), then, where the student reads it, the previous action a_{t-1}.
@@ -166,9 +168,12 @@ class NumpyStudent:
         self.prev: np.ndarray | None = None
 
     def step(self, obs: np.ndarray, prev_action: np.ndarray | None = None,
-             evidence: np.ndarray | None = None) -> dict[str, np.ndarray]:
+             evidence: np.ndarray | None = None, gps_offset: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Advance one control step with raw O_t [12] (float32), the last action and, for a student that reads
-        them, the E_t features (:func:`armor_mav.evidence.evidence_features`; None: zeros); returns the heads."""
+        them, the E_t features (:func:`armor_mav.evidence.evidence_features`; None: zeros); returns the heads.
+        ``gps_offset`` (TrackingStudent only; m, north and east, estimate minus truth, or None): an offset measured
+        outside the network that replaces X_hat's horizontal position offset before the teacher's encoder reads it
+        (the student's own running sum B still advances)."""
         obs = np.array(obs, F32)  # a copy: kept as O_{t-1}, so a caller may reuse its array
         prev = obs if self.prev is None else self.prev
         d = obs - prev
@@ -188,7 +193,7 @@ class NumpyStudent:
         self.h = out_gate * np.tanh(self.c)
         self.prev = obs
         if self.tracking:
-            return self._tracking_heads(parts[0], x_in)
+            return self._tracking_heads(parts[0], x_in, gps_offset)
         mu, logvar, attack, recon = np.split(self.h @ self.w_heads + self.b_heads, self._split)
         logvar = np.clip(logvar, F32(-8.0), F32(4.0))
         sigma = np.exp(F32(0.5) * logvar)
@@ -196,7 +201,8 @@ class NumpyStudent:
                 "attack": attack, "recon": recon}
 
 
-    def _tracking_heads(self, obs_s: np.ndarray, x_in: np.ndarray) -> dict[str, np.ndarray]:
+    def _tracking_heads(self, obs_s: np.ndarray, x_in: np.ndarray,
+                        gps_offset: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """TrackingStudent: X_hat from h with the running offset in place, then the teacher's encoder."""
         gate = _sigmoid(self.h @ self.w_gate + self.b_gate_off)
         rate = self.h @ self.w_rate + self.b_rate
@@ -218,6 +224,8 @@ class NumpyStudent:
         xp[oc.BIAS_POS_SLICE] = self.offset
         if self.attack_gate:
             xp = _sigmoid(self.h @ self.w_xg + self.b_xg) * xp
+        if gps_offset is not None:
+            xp[_BIAS_NE] = np.asarray(gps_offset, F32) / _POS_SCALE_NE
         mu, logvar = self.teacher(obs_s, xp)
         sigma = np.exp(F32(0.5) * logvar)
         return {"mu": mu, "logvar": logvar, "sigma": sigma, "features": np.concatenate([mu, sigma]),

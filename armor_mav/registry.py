@@ -1,4 +1,4 @@
 """Controller names (kept free of heavy imports so the CLI can list them without loading torch)."""
 
-NAMES = ("armor", "armor-v1", "armor-teacher", "baseline-rl", "rarl", "hrp", "pid", "pid-ekf", "armor-zs-gps",
-         "armor-zs-gyro")
+NAMES = ("armor", "armor-ekf", "armor-v1", "armor-teacher", "baseline-rl", "rarl", "hrp", "pid", "pid-ekf",
+         "armor-zs-gps", "armor-zs-gyro")

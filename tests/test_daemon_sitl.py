@@ -261,8 +261,8 @@ def test_bad_url_from_the_shell():
     assert p.returncode == 2 and p.stderr.strip().count("\n") == 0 and "HOST:PORT" in p.stderr, p.stderr
 
 
-def _fly_armor_through_injected_gps_spoof(tmp_path, injection: str):
-    """SITL + daemon with ARMOR; MAV_CMD_INJECT_FAILURE (GPS, wrong) once in OFFBOARD. Returns the GCS's
+def _fly_armor_through_injected_gps_spoof(tmp_path, injection: str, controller: str = "armor"):
+    """SITL + daemon with ``controller``; MAV_CMD_INJECT_FAILURE (GPS, wrong) once in OFFBOARD. Returns the GCS's
     STATUSTEXTs, the flight log, its summary and the STATUSTEXTs the daemon sent."""
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3", "--injection", injection)
     gcs = sitl.connect("gcs", source_system=255, source_component=190)
@@ -271,7 +271,7 @@ def _fly_armor_through_injected_gps_spoof(tmp_path, injection: str):
         one = struct.unpack("<f", struct.pack("<i", 1))[0]  # PX4 sends integers byte-wise in the float
         gcs.mav.param_set_send(1, 1, b"SYS_FAILURE_EN", one, mavlink.MAV_PARAM_TYPE_INT32)
         assert wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SYS_FAILURE_EN" and m.param_value == one, 5)
-        d = Daemon(sitl, tmp_path, "--controller", "armor", "--takeoff", "5", "--goal", "20,0,-5", "--fly-for", "30")
+        d = Daemon(sitl, tmp_path, "--controller", controller, "--takeoff", "5", "--goal", "20,0,-5", "--fly-for", "30")
         assert _wait_mode(gcs, OFFBOARD, 40), d.text()
         ack = command(gcs, mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS, mavlink.FAILURE_TYPE_WRONG)
         assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -313,6 +313,16 @@ def test_armor_flags_and_cancels_gps_spoof_injected_over_mavlink(tmp_path):
 def test_armor_under_gps_spoof_of_the_autopilot_estimator_alerts_and_arrives(tmp_path):
     """MAV_CMD_INJECT_FAILURE (GPS, wrong) mid-flight, estimator injection: ARMOR alerts and still arrives."""
     texts, fl, s, sent = _fly_armor_through_injected_gps_spoof(tmp_path, "estimator")
+    assert any(t.startswith("ARMOR: GPS spoofing suspected (p=") for t in sent), sent
+    assert s["attacks_detected"] == 1, s
+    assert s["final_error_true_m"] < 5.0, s
+
+
+@pytest.mark.skipif(not (REPO / "armor_mav" / "weights" / "armor.pt").is_file(), reason="no shipped ARMOR weights")
+def test_armor_ekf_under_gps_spoof_of_the_autopilot_estimator_alerts_and_arrives(tmp_path):
+    """The same flight as the strict xfail above, flown by armor-ekf (ARMOR's networks on the position its classical
+    offset filter believes true): it raises the GPS alert and ends near the goal the spoof moved the estimate from."""
+    texts, fl, s, sent = _fly_armor_through_injected_gps_spoof(tmp_path, "estimator", "armor-ekf")
     assert any(t.startswith("ARMOR: GPS spoofing suspected (p=") for t in sent), sent
     assert s["attacks_detected"] == 1, s
     assert s["final_error_true_m"] < 5.0, s

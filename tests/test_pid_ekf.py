@@ -82,6 +82,36 @@ def test_a_drift_is_detected_and_its_offset_recovered_then_released():
     assert not trace[-1][2] and np.all(trace[-1][1] == 0.0)  # released after the spoof ended
 
 
+def _drift_then(after):
+    """1 m/s of drift from t = 5 s for 8 s, held to t = 20 s; from then on ``after`` (m) is the spoofed offset."""
+    rate = np.array([0.6, -0.8])
+
+    def spoof(t):
+        if t < 5.0:
+            return np.zeros(2), np.zeros(2)
+        if t < 13.0:
+            return rate * (t - 5.0), rate
+        return (rate * 8.0, np.zeros(2)) if t < 20.0 else (np.asarray(after, float), np.zeros(2))
+
+    return spoof
+
+
+def test_the_estimate_snapping_back_releases_the_offset_at_once():
+    """The estimator going back to the true fix after the spoof (one step, most of the offset undone) clears the
+    alarm in that step: a held offset would fly the vehicle away from the goal after the attack."""
+    trace = _flight(_drift_then((0.3, -0.2)), seconds=24.0)
+    assert next(alarm for t, _, alarm in trace if t >= 19.9)
+    after = [(off, alarm) for t, off, alarm in trace if t >= 20.0 + 1.5 * DT]
+    assert all(not alarm and np.all(off == 0.0) for off, alarm in after)
+
+
+def test_a_spoofed_step_further_away_keeps_the_alarm_and_follows():
+    """A one-step jump that makes the offset larger (a spoofer's stair step) is no reset: the offset follows it."""
+    trace = _flight(_drift_then((9.6, -12.8)), seconds=24.0)
+    last_off, last_alarm = trace[-1][1], trace[-1][2]
+    assert last_alarm and np.linalg.norm(last_off - np.array([9.6, -12.8])) < 1.0  # of 16 m
+
+
 def test_without_evidence_it_is_pid_bit_for_bit():
     pid, ekf = load_controller("pid"), load_controller("pid-ekf")
     for obs in reference_observations():

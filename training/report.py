@@ -14,8 +14,8 @@ from pathlib import Path
 
 from training.common import RUNS_DIR, read_curve, running_mean
 
-CONTROLLERS = ("pid", "pid-ekf", "baseline-rl", "rarl", "hrp", "armor-teacher", "armor-v1", "armor", "armor-zs-gps",
-               "armor-zs-gyro")
+CONTROLLERS = ("pid", "pid-ekf", "baseline-rl", "rarl", "hrp", "armor-teacher", "armor-v1", "armor", "armor-ekf",
+               "armor-zs-gps", "armor-zs-gyro")
 ATTACKS = ("none", "gps", "gyro", "accel", "mag", "flow")
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 RUN_NAMES = {"armor-teacher": "stage I teacher + policy", "armor": "stage II student (DAgger flights)",
