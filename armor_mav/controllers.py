@@ -248,8 +248,9 @@ class ArmorController(Controller):
     """Deployed ARMOR: the LSTM student's latent (mu, sigma) into the stage I policy.
 
     With an ``offset_filter`` (``armor-ekf``) the filter runs first on O_t and E_t; the student and the policy then
-    read O_t with the filter's horizontal offset taken out of the position, and X_hat's horizontal position offset
-    set to zero (the offset is already out), so they fly an attack-free-looking flight to the true goal. The GPS
+    read O_t with the filter's horizontal offset taken out of the position. X_hat's horizontal position offset is
+    zero (the offset is already out), and while the filter's alarm holds all of X_hat is (``NumpyStudent.step``'s
+    ``filter_alarm``), so the policy flies the corrected flight as the attack-free one it was trained on. The GPS
     attack probability is the filter's alarm (:func:`gps_probability`), the other classes the student's head.
 
     It steps numpy copies of the networks (:mod:`armor_mav.inference`, several times faster than torch
@@ -298,7 +299,7 @@ class ArmorController(Controller):
             obs[0] -= off[0]
             obs[1] -= off[1]
         out = self._student.step(obs, self.last_action, feats,
-                                 gps_offset=None if off is None else np.zeros(2))
+                                 filter_alarm=None if off is None else self.offset_filter.alarm)
         a = self._policy(out["features"])
         self.last_action = np.clip(a, -1.0, 1.0).astype(np.float32)
         probs = dict(zip(oc.ATTACK_CLASSES, (1.0 / (1.0 + np.exp(-out["attack"].astype(np.float64)))).tolist()))

@@ -81,7 +81,8 @@ def fly_demo_flight(controller: str, out_dir: Path, goal=GOAL, takeoff: float = 
                       at_end, worst_after, s["alerts"])
 
 
-def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor", "pid-ekf", "pid"), weights_dir: str | None = None,
+def run_demo(out_dir: str | Path = "logs/demo", controllers=("armor-ekf", "armor", "pid-ekf", "pid"),
+             weights_dir: str | None = None,
              fly_for: float = FLY_FOR_S, printer=print, injection: str = "estimator",
              scenario: str | Path | None = None, goal=GOAL) -> list[DemoResult]:
     """Fly each controller through the same attack, print the comparison, write a PNG per flight and

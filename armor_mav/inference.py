@@ -39,8 +39,7 @@ _PI = F32(math.pi)
 DT = 1.0 / oc.CONTROL_HZ
 # scaled velocity x dt -> scaled position
 _V_TO_P = float(DT * oc.OBS_SCALE[oc.OBS_VEL.start] / oc.OBS_SCALE[oc.OBS_POS.start])
-_POS_SCALE_NE = oc.OBS_SCALE[oc.OBS_POS][:2].astype(F32)  # X_hat's horizontal position offset: m per unit
-_BIAS_NE = slice(oc.BIAS_POS_SLICE.start, oc.BIAS_POS_SLICE.start + 2)  # its north and east components
+_BIAS_NE = slice(oc.BIAS_POS_SLICE.start, oc.BIAS_POS_SLICE.start + 2)  # X_hat's horizontal position offset
 
 # The students' per-step input (see armor_mav.models.StudentLSTM.step_input): scaled O_t, delta_gain x the scaled
 # change O_t - O_{t-1} (both in O_t's layout), then, where the student reads it, the previous action a_{t-1}.
@@ -168,12 +167,14 @@ class NumpyStudent:
         self.prev: np.ndarray | None = None
 
     def step(self, obs: np.ndarray, prev_action: np.ndarray | None = None,
-             evidence: np.ndarray | None = None, gps_offset: np.ndarray | None = None) -> dict[str, np.ndarray]:
+             evidence: np.ndarray | None = None, filter_alarm: bool | None = None) -> dict[str, np.ndarray]:
         """Advance one control step with raw O_t [12] (float32), the last action and, for a student that reads
         them, the E_t features (:func:`armor_mav.evidence.evidence_features`; None: zeros); returns the heads.
-        ``gps_offset`` (TrackingStudent only; m, north and east, estimate minus truth, or None): an offset measured
-        outside the network that replaces X_hat's horizontal position offset before the teacher's encoder reads it
-        (the student's own running sum B still advances)."""
+        ``filter_alarm`` (TrackingStudent only): None, the student alone; otherwise an offset filter outside the
+        network owns the GPS offset and has already taken it out of ``obs``, and X_hat changes before the teacher's
+        encoder reads it: False (the filter suspects nothing), its horizontal position offset is zero; True (the
+        filter's alarm holds), all of X_hat is zero, so the encoder sees the attack-free flight the corrected O_t
+        shows. The student's own running sum B advances either way."""
         obs = np.array(obs, F32)  # a copy: kept as O_{t-1}, so a caller may reuse its array
         prev = obs if self.prev is None else self.prev
         d = obs - prev
@@ -193,7 +194,7 @@ class NumpyStudent:
         self.h = out_gate * np.tanh(self.c)
         self.prev = obs
         if self.tracking:
-            return self._tracking_heads(parts[0], x_in, gps_offset)
+            return self._tracking_heads(parts[0], x_in, filter_alarm)
         mu, logvar, attack, recon = np.split(self.h @ self.w_heads + self.b_heads, self._split)
         logvar = np.clip(logvar, F32(-8.0), F32(4.0))
         sigma = np.exp(F32(0.5) * logvar)
@@ -202,7 +203,7 @@ class NumpyStudent:
 
 
     def _tracking_heads(self, obs_s: np.ndarray, x_in: np.ndarray,
-                        gps_offset: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                        filter_alarm: bool | None = None) -> dict[str, np.ndarray]:
         """TrackingStudent: X_hat from h with the running offset in place, then the teacher's encoder."""
         gate = _sigmoid(self.h @ self.w_gate + self.b_gate_off)
         rate = self.h @ self.w_rate + self.b_rate
@@ -224,8 +225,10 @@ class NumpyStudent:
         xp[oc.BIAS_POS_SLICE] = self.offset
         if self.attack_gate:
             xp = _sigmoid(self.h @ self.w_xg + self.b_xg) * xp
-        if gps_offset is not None:
-            xp[_BIAS_NE] = np.asarray(gps_offset, F32) / _POS_SCALE_NE
+        if filter_alarm:
+            xp[:] = 0.0
+        elif filter_alarm is not None:
+            xp[_BIAS_NE] = 0.0
         mu, logvar = self.teacher(obs_s, xp)
         sigma = np.exp(F32(0.5) * logvar)
         return {"mu": mu, "logvar": logvar, "sigma": sigma, "features": np.concatenate([mu, sigma]),

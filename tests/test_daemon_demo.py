@@ -36,6 +36,17 @@ def test_demo_flight_armor_alerts_through_a_spoof_of_the_autopilot_estimator(tmp
     assert r.true_error_end_m < 3.0, r.summary  # back at the goal, within the GPS receiver's wander
 
 
+def test_demo_flight_armor_ekf_arrives_through_the_spoof_and_stays(tmp_path):
+    """The same main job flown by armor-ekf: inside 5 m of the goal when the ground station's spoof stops, no
+    excursion after it (the worst error after stays within 1 m of the error then) and the GPS alert raised."""
+    (r,) = run_demo(tmp_path, controllers=("armor-ekf",), printer=lambda _: None)
+    assert r.exit_code == 0 and r.summary["attacks"][0]["end"] is not None, r.summary
+    assert any(a.startswith("ARMOR: GPS spoofing suspected") for a in r.alerts), r.alerts
+    assert r.true_error_attack_end_m < 5.0, r
+    assert r.worst_true_error_after_m <= r.true_error_attack_end_m + 1.0, r
+    assert r.true_error_end_m < 3.0, r
+
+
 def test_scripted_autopilot_demo_flies_north_and_lands():
     r = fly_scripted_autopilot_demo()
     events = [e.split("s  ", 1)[1] for e in r["events"]]  # "  4.2s  Takeoff complete"

@@ -72,6 +72,18 @@ def test_safety_layer_holds():
     assert _check(s, (9.1, 0, -5), now=11.1).ok
 
 
+def test_a_setpoint_that_moves_with_the_estimate_is_no_jump():
+    """An estimator reset moves the position 10 m; the setpoint computed from it moves as much: accepted, as the
+    autopilot flies that estimate. The same setpoint move with a still estimate is held."""
+    s = SafetyLayer(SafetyConfig(max_jump=6.0, jump_hold_s=1.0))
+    s.reset(np.array([20.0, 0.0, -5.0]))
+    assert _check(s, (21, 0, -5), pos=(20.0, 0.0, -5.0), now=0.0).ok
+    v = _check(s, (11, 0.5, -5), pos=(10.0, 0.0, -5.0), now=0.1)
+    assert v.ok and np.array_equal(v.setpoint, [11, 0.5, -5])
+    held = _check(s, (1, 0.5, -5), pos=(10.0, 0.0, -5.0), now=0.2)
+    assert not held.ok and "jump 10.0 m" in held.reason and np.array_equal(held.setpoint, [11, 0.5, -5])
+
+
 def test_attack_alerts_confirm_repeat_and_clear():
     d = AttackDetector(AlertConfig(threshold=0.8, clear=0.5, confirm_s=0.5, repeat_s=10.0, sigma_baseline_s=1.0))
     probs = {"quiet": [1, 0.1, 0, 0, 0, 0], "gps": [0, 0.93, 0, 0, 0, 0]}

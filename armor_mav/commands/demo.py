@@ -20,8 +20,9 @@ from armor_mav import __version__
 def register(sub: argparse._SubParsersAction) -> None:
     d = sub.add_parser("demo", help="ARMOR vs PID through a GPS spoof of the autopilot's estimator (or --scripted)")
     d.add_argument("--out", default="logs/demo", help="where the flight logs and plots go (default logs/demo)")
-    d.add_argument("--controllers", default="armor,pid-ekf,pid",
-                   help="comma-separated, flown in this order (default: ARMOR, the classical pid-ekf, the plain PID)")
+    d.add_argument("--controllers", default="armor-ekf,armor,pid-ekf,pid",
+                   help="comma-separated, flown in this order (default: ARMOR on the classical offset filter, the "
+                        "ARMOR student alone, the classical pid-ekf, the plain PID)")
     d.add_argument("--fly-for", type=float, default=None, help="seconds in control per flight (default 60)")
     d.add_argument("--scripted", action="store_true",
                    help="instead: a scripted in-process flight of the emulated autopilot")

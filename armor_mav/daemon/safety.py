@@ -6,7 +6,13 @@ reason is reported once as a STATUSTEXT. Checks: non-finite numbers, stale telem
 late controller, the geofence (a cylinder around the local origin) for the setpoint and, when
 the caller passes one, a breach only the sensor evidence shows (:mod:`.fence_evidence`), and a
 setpoint jump larger than ``max_jump`` between ticks. A jump hold lasts at most ``jump_hold_s``; after
-that the new setpoint is accepted as the new reference (the estimate itself may have moved).
+that the new setpoint is accepted as the new reference.
+
+A jump is measured against the estimate: the change of the setpoint minus the change of the position it was
+computed from. When the estimate itself jumps (an estimator reset, as when the autopilot goes back to a GPS it
+trusts again after a spoof), a setpoint that moves with it is no jump: the autopilot flies that estimate, and
+holding the pre-reset setpoint would send the vehicle the size of the reset away (PX4's own position controller
+shifts its setpoints by the reset delta for the same reason).
 """
 
 from __future__ import annotations
@@ -39,13 +45,14 @@ class SafetyVerdict:
 class SafetyLayer:
     cfg: SafetyConfig = field(default_factory=SafetyConfig)
     last_sent: np.ndarray | None = None
+    sent_from: np.ndarray | None = None  # the position ``last_sent`` was accepted at
     hold_point: np.ndarray | None = None
     _jump_since: float | None = None
     _last_position: np.ndarray | None = None  # the last finite position hold() was given
     holds: int = 0
 
     def reset(self, position: np.ndarray) -> None:
-        self.last_sent = None
+        self.last_sent = self.sent_from = None
         self.hold_point = np.asarray(position, dtype=float).copy()
         self._jump_since = None
 
@@ -82,11 +89,11 @@ class SafetyLayer:
             reason = "setpoint outside geofence"
         elif evidence_breach:
             reason = evidence_breach
-        elif self.last_sent is not None and float(np.linalg.norm(sp - self.last_sent)) > self.cfg.max_jump:
+        elif self.last_sent is not None and (jump := self._jump(sp, position)) > self.cfg.max_jump:
             if self._jump_since is None:
                 self._jump_since = now_s
             if now_s - self._jump_since < self.cfg.jump_hold_s:
-                reason = f"setpoint jump {float(np.linalg.norm(sp - self.last_sent)):.1f} m"
+                reason = f"setpoint jump {jump:.1f} m"
         if reason:
             self.holds += 1
             out = self.hold(position)
@@ -95,6 +102,11 @@ class SafetyLayer:
                 self._jump_since = None
             return SafetyVerdict(out, False, reason)
         self._jump_since = None
-        self.last_sent = sp.copy()
+        self.last_sent, self.sent_from = sp.copy(), np.asarray(position, dtype=float).copy()
         self.hold_point = sp.copy()
         return SafetyVerdict(sp, True)
+
+    def _jump(self, sp: np.ndarray, position: np.ndarray) -> float:
+        """How far ``sp`` moved from the last accepted setpoint, less the move of the position it rests on (m)."""
+        moved = np.asarray(position, dtype=float) - self.sent_from if self.sent_from is not None else 0.0
+        return float(np.linalg.norm(sp - self.last_sent - moved))
