@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--missions", type=int, default=10)
     p.add_argument("--seed", type=int, default=4000)
-    p.add_argument("--controllers", default="pid,pid-ekf,armor-v1,armor")
+    p.add_argument("--controllers", default="pid,pid-ekf,armor-v1,armor,armor-ekf")
     a = p.parse_args(argv)
     names = [c for c in a.controllers.split(",") if c]
     env = gym.make("armor/GoalReach-v0", injection="estimator", setpoint_base="control", episode_s=START_S + DURATION_S)
