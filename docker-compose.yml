@@ -23,7 +23,7 @@ services:
     depends_on:
       - sitl
     network_mode: "service:sitl"
-    command: ["connect", "udpin:127.0.0.1:14540", "--controller", "armor", "--takeoff", "5",
+    command: ["connect", "udpin:127.0.0.1:14540", "--controller", "armor-ekf", "--takeoff", "5",
               "--goal", "20,0,-5", "--fly-for", "40", "--land-at-end", "--log-dir", "/logs"]
     volumes:
       - ./logs:/logs
