@@ -176,3 +176,26 @@ def test_carrot_is_placed_from_the_position_the_controller_believes():
     want = c.carrot_offset(rel + [5.0, 0.0, 0.0] - Believer.offset)
     np.testing.assert_allclose(c.offset, want, atol=1e-6)  # on the line from the believed position, not the reported
     assert abs(c.offset[1]) > 15.0
+
+
+class OffsetReporter(Recorder):
+    """Reports its spoofed-offset belief as ``offset`` (m), as pid-ekf and armor-ekf do, and a contrary ``recon``."""
+
+    offset = np.array([-20.0, 0.0, 0.0])
+
+    def _act(self, obs, privileged):
+        a, _ = super()._act(obs, privileged)
+        return a, {"offset": self.offset.tolist(), "recon": obs / oc.OBS_SCALE}
+
+
+def test_a_reported_offset_places_the_carrot_and_outranks_recon():
+    """The carrot is placed from the position a controller's reported ``offset`` implies, even when its ``recon``
+    says otherwise (here: no offset at all)."""
+    c = Carrot(OffsetReporter(), 15.0, 0.0)
+    c.reset()
+    rel = np.array([-60.0, 0.0, 0.0])
+    c.act(_obs(rel))
+    np.testing.assert_allclose(c.believed_offset, OffsetReporter.offset)
+    c.act(_obs(rel + [5.0, 0.0, 0.0]))
+    want = c.carrot_offset(rel + [5.0, 0.0, 0.0] - OffsetReporter.offset)  # from 35 m short, not 55 m
+    np.testing.assert_allclose(c.offset, want, atol=1e-6)
