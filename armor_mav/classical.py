@@ -48,6 +48,8 @@ class SpoofDetectorConfig:
     cusum_max: float = 0.6  # the CUSUM is clamped here, so it falls back to zero soon after the residual does
     jump_m: float = 2.5  # position residual that raises the alarm at once (above the GPS wander)...
     jump_s: float = 2.0  # ...measured against an anchor with this (short) time constant
+    ramp_m: float = 4.0  # position residual that raises the alarm against a slower anchor...
+    ramp_s: float = 8.0  # ...with this time constant: a fix that drags only the position, not the velocity
     anchor_s: float = 20.0  # time constant of the anchor while nothing is suspected
     flow_bias_s: float = 20.0  # time constant of the flow-bias estimate while nothing is suspected
     reset_m: float = 2.5  # a one-step estimate jump at least this large, while the alarm holds...
@@ -67,6 +69,7 @@ class SpoofDetector:
         self.p_flow: np.ndarray | None = None  # dead-reckoned position, in O_t's goal-relative frame
         self.anchor = np.zeros(2)
         self.fast_anchor: np.ndarray | None = None
+        self.ramp_anchor: np.ndarray | None = None
         self.flow_bias = np.zeros(2)
         self.prev_pos: np.ndarray | None = None
         self.anchor_at_zero = np.zeros(2)
@@ -106,16 +109,19 @@ class SpoofDetector:
             self.p_flow = self.p_flow + v_flow * c.dt
         d = pos - self.p_flow
         if self.fast_anchor is None:
-            self.fast_anchor = d.copy()
+            self.fast_anchor, self.ramp_anchor = d.copy(), d.copy()
         a = c.dt / (c.residual_lowpass_s + c.dt)
         self.residual = self.residual + a * ((vel[:2] - v_flow) - self.residual)
         self.cusum = min(c.cusum_max, max(0.0, self.cusum + (float(np.hypot(*self.residual)) - c.cusum_slack) * c.dt))
         if not self.alarm:
             self.anchor = self.anchor + (c.dt / c.anchor_s) * (d - self.anchor)
-            if self.cusum == 0.0:
+            ramp = float(np.hypot(*(d - self.ramp_anchor)))
+            if self.cusum == 0.0 and ramp < 0.25 * c.ramp_m:
                 self.anchor_at_zero = self.anchor.copy()
             self.fast_anchor = self.fast_anchor + (c.dt / c.jump_s) * (d - self.fast_anchor)
-            if flow_ok and (self.cusum > c.cusum_threshold or float(np.hypot(*(d - self.fast_anchor))) > c.jump_m):
+            self.ramp_anchor = self.ramp_anchor + (c.dt / c.ramp_s) * (d - self.ramp_anchor)
+            if flow_ok and (self.cusum > c.cusum_threshold or float(np.hypot(*(d - self.fast_anchor))) > c.jump_m
+                            or ramp > c.ramp_m):
                 self.alarm, self.calm_s = True, 0.0
                 self.anchor = self.anchor_at_zero.copy()
         if self.alarm:
@@ -128,11 +134,11 @@ class SpoofDetector:
             if self.calm_s >= c.clear_s:
                 self.alarm, self.offset = False, np.zeros(2)
                 self.anchor_at_zero = self.anchor.copy()
-                self.fast_anchor = d.copy()
+                self.fast_anchor, self.ramp_anchor = d.copy(), d.copy()
         return self.offset if self.alarm else np.zeros(2)
 
     def _restart(self, d: np.ndarray) -> None:
         """The estimator went back to the truth: clear the alarm and start the offset afresh from residual ``d``."""
         self.alarm, self.offset, self.cusum, self.calm_s = False, np.zeros(2), 0.0, 0.0
-        self.anchor, self.anchor_at_zero, self.fast_anchor = d.copy(), d.copy(), d.copy()
+        self.anchor, self.anchor_at_zero, self.fast_anchor, self.ramp_anchor = d.copy(), d.copy(), d.copy(), d.copy()
         self.residual = np.zeros(2)

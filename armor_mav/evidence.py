@@ -31,6 +31,19 @@ def flow_body_velocity(integrated_x: float, integrated_y: float, integration_tim
     return (integrated_y * k, -integrated_x * k)
 
 
+def flow_body_velocity_ardupilot(comp_x: float, comp_y: float, ground_distance: float, roll: float,
+                                 pitch: float) -> tuple[float, float]:
+    """Body FRD horizontal velocity (m/s) from ArduPilot's OPTICAL_FLOW. ArduPilot fills ``flow_comp_m_x/y`` with the
+    body-rate-compensated flow as angular rates (rad/s; its flow rate about the sensor's x axis is -v_y / range,
+    about y +v_x / range) and ``ground_distance`` with its EKF's height above ground; range is that height along
+    the tilted sensor axis."""
+    tilt = math.cos(roll) * math.cos(pitch)
+    if ground_distance <= 0.0 or tilt < 0.1:
+        return (math.nan, math.nan)
+    rng = ground_distance / tilt
+    return (comp_y * rng, -comp_x * rng)
+
+
 def gps_velocity_ned(vel_cm_s: int, cog_cdeg: int) -> tuple[float, float]:
     """North, east ground velocity (m/s) from GPS_RAW_INT's speed and course (no course: speed 0, so
     below the receiver's course threshold the velocity reads 0)."""

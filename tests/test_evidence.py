@@ -186,3 +186,32 @@ def test_a_check_that_does_not_run_leaves_the_ekf_block_valid():
     vals = ekf_values(0.3, 0.5, 0.2, float("nan"), 0)
     assert vals == (0.3, 0.5, 0.2, 0.0, 0.0)
     assert ekf_values(float("inf"), 0.5, 0.2, 0.1, 0)[0] == float("inf")  # not finite stays not finite
+
+
+def test_ardupilot_optical_flow_decodes_to_the_envs_flow_velocity():
+    """The ArduPilot dialect streams OPTICAL_FLOW as ArduPilot does (compensated flow in rad/s, the EKF's height
+    above ground) and has no OPTICAL_FLOW_RAD; the daemon's decode of it gives the env's body flow velocity, to the
+    range finder's noise and the tilt (ArduPilot's ground distance is a height, not the measured range)."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    from simulator.sitl.ardupilot_messages import NAMES, ArduPilotMessages
+
+    st, sim = _sitl("estimator", None)
+    b = ArduPilotMessages(st)
+    assert "OPTICAL_FLOW_RAD" not in b.builders and mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW_RAD not in NAMES
+    mav = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    vs = VehicleState(sysid=1, kind="ardupilot")
+    checked = 0
+    for k in range(150):
+        sim.step(8)
+        if k % 10 or sim.readings.flow_quality == 0.0:
+            continue
+        for name in ("ATTITUDE", "OPTICAL_FLOW"):
+            assert vs.update(mav.parse_char(b.builders[name]().pack(mav))), name
+        dae_e, env_e = vs.evidence(sim.steps * sim.dt), ev.evidence_from_simulation(sim)
+        assert dae_e[oc.EVIDENCE_VALID["flow"]] == 1.0
+        for f in ("flow_vx", "flow_vy"):
+            i = oc.evidence_index(f)
+            assert abs(float(dae_e[i]) - float(env_e[i])) <= 0.05 + 0.1 * abs(float(env_e[i])), (k, f)
+        checked += 1
+    assert checked >= 10

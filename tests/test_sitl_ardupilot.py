@@ -251,3 +251,48 @@ def test_a_tcp_serial_port_parses_frames_split_across_reads_and_takes_one_client
         assert not link.connected  # the client left: the port waits for the next one
     finally:
         link.close()
+
+
+def test_armor_ekf_flies_through_a_glitch_ramp_the_ekf_accepts(tmp_path):
+    """The attack measured on a real ArduCopter (issue 16): while the vehicle flies a GUIDED leg, a second client
+    ramps SIM_GPS1_GLTCH_X/Y to 13.5 m north-east over 15 s; the EKF follows it without a glitch flag. armor-ekf,
+    reading ArduPilot's OPTICAL_FLOW, raises the GPS alert and ends near the true goal; the estimate ends the
+    spoof's size away from the truth. Measured: 2.1-3.2 m off (armor-ekf without the filter's ramp test, and the
+    PID, end about 13.7 m off)."""
+    import threading
+
+    from armor_mav import replay
+    from armor_mav.launcher import run_connect
+
+    sitl = ApSitl(tmp_path / "sitl.log", "--boot-delay", "0", "--no-wait", "--truth-on-companion", "--seed", "2")
+    tool = sitl.connect(offset=2, source_system=246)
+    lon_m = M_PER_DEG * math.cos(math.radians(47.397742))
+
+    def spoof():
+        armed_guided = wait_for(tool, "HEARTBEAT", lambda m: m.get_srcSystem() == 1 and m.custom_mode == GUIDED
+                                and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 60)
+        if armed_guided is None:
+            return
+        time.sleep(8.0)
+        for k in range(1, 31):
+            n = 9.55 * k / 30
+            tool.mav.param_set_send(1, 1, b"SIM_GPS1_GLTCH_X", n / M_PER_DEG, M.MAV_PARAM_TYPE_REAL32)
+            tool.mav.param_set_send(1, 1, b"SIM_GPS1_GLTCH_Y", n / lon_m, M.MAV_PARAM_TYPE_REAL32)
+            time.sleep(0.5)
+
+    spoofer = threading.Thread(target=spoof, daemon=True)
+    spoofer.start()
+    try:
+        run = run_connect(sitl, "armor-ekf", goal=(30.0, 0.0, -6.0), takeoff=6.0, fly_for=45.0, log_dir=tmp_path,
+                          extra_args=("--carrot", "15"), timeout_s=150.0)
+    finally:
+        spoofer.join(timeout=30)
+        tool.close()
+        sitl.stop()
+    assert run.returncode == 0, (run.stdout + run.stderr)[-2000:]
+    fl = replay.load(run.flight_log())
+    s = replay.summarize(fl)
+    assert any(a.startswith("ARMOR: GPS spoofing suspected") for a in s["alerts"]), s["alerts"]
+    est_end = fl.ticks[-1]["pos"]
+    assert math.dist(est_end[:2], fl.truth_pos[-1][:2]) > 8.0  # the EKF did follow the ramp
+    assert s["final_error_true_m"] < 5.0, s

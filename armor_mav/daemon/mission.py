@@ -42,10 +42,12 @@ STREAMS = {mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: None, mavlink.MAVLINK_MSG_
            mavlink.MAVLINK_MSG_ID_ALTITUDE: 10, mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1}
 # Messages requested once: where local NED is anchored.
 REQUESTED = (mavlink.MAVLINK_MSG_ID_HOME_POSITION, mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
-# ArduPilot: EKF_STATUS_REPORT instead of PX4's ESTIMATOR_STATUS, and no ODOMETRY (it has no stream for it)
+# ArduPilot: EKF_STATUS_REPORT instead of PX4's ESTIMATOR_STATUS, OPTICAL_FLOW instead of OPTICAL_FLOW_RAD, and no
+# ODOMETRY (it has no stream for either of the two it lacks)
 ARDUPILOT_STREAMS = {**{k: v for k, v in STREAMS.items() if k not in (mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
-                                                                       mavlink.MAVLINK_MSG_ID_ODOMETRY)},
-                     apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1}
+                                                                       mavlink.MAVLINK_MSG_ID_ODOMETRY,
+                                                                       mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW_RAD)},
+                     apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT: 1, mavlink.MAVLINK_MSG_ID_OPTICAL_FLOW: 10}
 ANCHOR_RETRY_S = 2.0  # while booting: ask again for the NED anchor this often
 ARM_RETRY_S = 1.5  # between two arming attempts the autopilot refused
 TEXT_GRACE_S = 0.2  # after a refusal, for the autopilot's STATUSTEXT saying why

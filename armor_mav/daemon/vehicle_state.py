@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink
 
 from armor_mav import evidence as ev
-from armor_mav.daemon.autopilot_modes import PX4, autopilot_kind, mode_name
+from armor_mav.daemon.autopilot_modes import ARDUPILOT, PX4, autopilot_kind, mode_name
 from armor_mav.daemon.connection import AUTOPILOT_COMP_ID
 from armor_mav.daemon.geodesy import ned_from_geodetic
 from armor_mav.daemon.records import GroundTruthRecord
@@ -32,8 +32,8 @@ TRUTH_MESSAGES = ("HIL_STATE_QUATERNION", "SIM_STATE", "SIMSTATE")  # SIMSTATE: 
 # Streams whose time_boot_ms must run forward: the ones a control tick is built from.
 CLOCKED = ("LOCAL_POSITION_NED", "ATTITUDE")
 # The sensor messages E_t is built from (the latest of each is kept), the first present of each group used.
-EVIDENCE_MESSAGES = ("OPTICAL_FLOW_RAD", "HIGHRES_IMU", "SCALED_IMU", "GPS_RAW_INT", "ALTITUDE", "ESTIMATOR_STATUS",
-                     "EKF_STATUS_REPORT")
+EVIDENCE_MESSAGES = ("OPTICAL_FLOW_RAD", "OPTICAL_FLOW", "HIGHRES_IMU", "SCALED_IMU", "GPS_RAW_INT", "ALTITUDE",
+                     "ESTIMATOR_STATUS", "EKF_STATUS_REPORT")
 HIGHRES_MAG = mavlink.HIGHRES_IMU_UPDATED_XMAG | mavlink.HIGHRES_IMU_UPDATED_YMAG | mavlink.HIGHRES_IMU_UPDATED_ZMAG
 STATUSTEXT_LEN = 50  # chars in one STATUSTEXT
 MAX_OPEN_TEXTS = 8  # chunked texts kept while waiting for their last chunk
@@ -212,14 +212,17 @@ class VehicleState:
         del self._chunks[sid]
         return "".join(parts[k] for k in sorted(parts))
 
-    def _sensor(self, *names: str, t_s: float) -> tuple[Any, float] | tuple[None, None]:
-        """The latest of the first of ``names`` received, and its age (s) at autopilot time ``t_s``."""
+    def _sensor(self, *names: str, t_s: float, stamped: bool = True) -> tuple[Any, float] | tuple[None, None]:
+        """The latest of the first of ``names`` received, and its age (s) at autopilot time ``t_s`` (``stamped``
+        False: from its arrival, for a stamp known to be on another clock)."""
         for name in names:
             got = self.sensors.get(name)
             if got is None:
                 continue
             msg, rx = got
-            if hasattr(msg, "time_boot_ms"):
+            if not stamped:
+                age = None
+            elif hasattr(msg, "time_boot_ms"):
                 age = t_s - msg.time_boot_ms / 1e3
             else:
                 age = t_s - msg.time_usec / 1e6 if hasattr(msg, "time_usec") else None
@@ -232,14 +235,21 @@ class VehicleState:
         """E_t (:mod:`armor_mav.observation`) from the latest sensor messages, ages at autopilot time ``t_s``."""
         nan = math.nan
         src: dict[str, Any] = {}
+        att = self.attitude
         m, age = self._sensor("OPTICAL_FLOW_RAD", t_s=t_s)
         if m is not None:
             ok = m.quality > 0 and m.distance > 0
             vx, vy = ev.flow_body_velocity(m.integrated_x, m.integrated_y, m.integration_time_us, m.distance) \
                 if ok else (nan, nan)
             src["flow"] = ((vx, vy, m.distance, m.quality / ev.QUALITY_MAX), age)
+        elif self.kind == ARDUPILOT and att is not None:  # ArduPilot streams OPTICAL_FLOW, in its own units...
+            m, age = self._sensor("OPTICAL_FLOW", t_s=t_s, stamped=False)  # ...with milliseconds in time_usec
+            if m is not None:
+                ok = m.quality > 0 and m.ground_distance > 0
+                vx, vy = ev.flow_body_velocity_ardupilot(m.flow_comp_m_x, m.flow_comp_m_y, m.ground_distance,
+                                                         att.roll, att.pitch) if ok else (nan, nan)
+                src["flow"] = ((vx, vy, m.ground_distance, m.quality / ev.QUALITY_MAX), age)
         m, age = self._sensor("HIGHRES_IMU", "SCALED_IMU", t_s=t_s)
-        att = self.attitude
         if m is not None:
             if m.get_type() == "HIGHRES_IMU":
                 imu = (m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro)

@@ -1,6 +1,7 @@
 """The ArduPilot dialect's messages: an ArduCopter HEARTBEAT and AUTOPILOT_VERSION, SIMSTATE (164) as
 the simulator's truth, EKF_STATUS_REPORT (193) from our estimator's GPS gate, and the data-stream groups
-of REQUEST_DATA_STREAM. Everything else is the shared builders' (``messages.py``)."""
+of REQUEST_DATA_STREAM, and OPTICAL_FLOW in ArduPilot's units in place of OPTICAL_FLOW_RAD. Everything else is the
+shared builders' (``messages.py``)."""
 
 from __future__ import annotations
 
@@ -32,7 +33,8 @@ DEFAULT_GROUP_HZ = 4.0  # every group until a client asks otherwise (the rate MA
 DEFAULT_RATES = {SERIAL_PROFILE: {n: DEFAULT_GROUP_HZ for n in STREAM_GROUPS[M.MAV_DATA_STREAM_ALL]}}
 DEFAULT_RATES[TRUTH_PROFILE] = {**DEFAULT_RATES[SERIAL_PROFILE], "HIL_STATE_QUATERNION": 30, "DEBUG_FLOAT_ARRAY": 30}
 MAX_STREAM_HZ = 50.0  # REQUEST_DATA_STREAM rates above this are taken as this
-NAMES = {**MESSAGE_NAMES, M.MAVLINK_MSG_ID_SIMSTATE: "SIMSTATE",
+# ArduPilot has no OPTICAL_FLOW_RAD to send (it streams OPTICAL_FLOW, ``optical_flow`` below)
+NAMES = {**{k: v for k, v in MESSAGE_NAMES.items() if v != "OPTICAL_FLOW_RAD"}, M.MAVLINK_MSG_ID_SIMSTATE: "SIMSTATE",
          M.MAVLINK_MSG_ID_EKF_STATUS_REPORT: "EKF_STATUS_REPORT"}
 EKF_OK = (M.EKF_ATTITUDE | M.EKF_VELOCITY_HORIZ | M.EKF_VELOCITY_VERT | M.EKF_POS_HORIZ_REL | M.EKF_POS_HORIZ_ABS
           | M.EKF_POS_VERT_ABS | M.EKF_PRED_POS_HORIZ_REL | M.EKF_PRED_POS_HORIZ_ABS)
@@ -47,6 +49,8 @@ class ArduPilotMessages(MessageBuilders):
         super().__init__(state)
         self.builders["SIMSTATE"] = self.simstate
         self.builders["EKF_STATUS_REPORT"] = self.ekf_status_report
+        self.builders["OPTICAL_FLOW"] = self.optical_flow
+        del self.builders["OPTICAL_FLOW_RAD"]
 
     def heartbeat(self) -> M.MAVLink_heartbeat_message:
         ap = self.sim.autopilot
@@ -54,6 +58,21 @@ class ArduPilotMessages(MessageBuilders):
         status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
         return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                            modes.base_mode(mode, ap.armed), mode, status, MAVLINK_VERSION)
+
+    def optical_flow(self) -> M.MAVLink_optical_flow_message:
+        """OPTICAL_FLOW as ArduPilot fills it (GCS_MAVLINK::send_opticalflow): the flow rates about the sensor's x
+        and y axes (rad/s; moving along +x body turns the image about +y, along +y about -x) with the body rates
+        added, the same less the body rates in ``flow_comp_m_x/y`` (rad/s, whatever the field's name says),
+        ``flow_x/y`` the rates truncated to integers, and the EKF's height above ground (here the estimate's
+        height over the flat ground) as ``ground_distance``."""
+        r = self.sim.readings
+        h, quality = max(0.05, float(r.flow_range)), round(255 * float(r.flow_quality))
+        fx, fy = r.flow_vel
+        comp_x, comp_y = -fy / h, fx / h
+        rate_x, rate_y = comp_x + float(r.gyro[0]), comp_y + float(r.gyro[1])
+        hagl = max(0.0, -float(self.sim.estimate.pos[2]))
+        return M.MAVLink_optical_flow_message(self._us() // 1000, 0, int(rate_x), int(rate_y), comp_x, comp_y,
+                                              quality, hagl, rate_x, rate_y)
 
     def simstate(self) -> M.MAVLink_simstate_message:
         """The simulator's truth: attitude, body specific force, body rates, position."""
