@@ -6,7 +6,9 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   velocity (the barometer's, which a GPS spoofer does not move) and rotated by the estimated attitude.
 * Detector: a clamped CUSUM on the magnitude of the low-passed horizontal residual ``v_estimate - v_flow``
   (the estimate's velocity follows a drifting GPS, the flow does not), plus a jump test on the
-  position residual against a fast anchor (time constant ``jump_s``), for offsets that arrive at once.
+  position residual against a fast anchor (time constant ``jump_s``), for offsets that arrive at once, and a
+  ramp test against a slower one (``ramp_s``, ``ramp_m``), for a fix that drags the position but not the
+  velocity (a stair of small steps, an autopilot's GPS-glitch parameter ramped by an attack tool).
 * Flow bias: while nothing is suspected, a slow low-pass of ``v_estimate - v_flow`` (time constant
   ``flow_bias_s``) learns the flow's own bias and scale error at the current speed; it is added back to
   the flow before anything else reads it, and frozen while the alarm holds.
