@@ -257,8 +257,8 @@ def test_armor_ekf_flies_through_a_glitch_ramp_the_ekf_accepts(tmp_path):
     """The attack measured on a real ArduCopter (issue 16): while the vehicle flies a GUIDED leg, a second client
     ramps SIM_GPS1_GLTCH_X/Y to 13.5 m north-east over 15 s; the EKF follows it without a glitch flag. armor-ekf,
     reading ArduPilot's OPTICAL_FLOW, raises the GPS alert and ends near the true goal; the estimate ends the
-    spoof's size away from the truth. Measured: 2.1-3.2 m off (armor-ekf without the filter's ramp test, and the
-    PID, end about 13.7 m off)."""
+    spoof's size away from the truth. Measured on a 45 m leg: 2.1 m off; 13.7 m before the daemon read ArduPilot's
+    OPTICAL_FLOW and the filter had its ramp test."""
     import threading
 
     from armor_mav import replay
