@@ -112,6 +112,23 @@ def test_a_spoofed_step_further_away_keeps_the_alarm_and_follows():
     assert last_alarm and np.linalg.norm(last_off - np.array([9.6, -12.8])) < 1.0  # of 16 m
 
 
+def test_a_fix_that_drags_only_the_position_is_caught_by_the_ramp_test():
+    """A spoofed fix that moves the estimate's position at 0.9 m/s but not its velocity (an autopilot's GPS-glitch
+    parameter ramped by an attack tool): the velocity CUSUM sees nothing, the ramp test raises the alarm, and most
+    of the offset is recovered."""
+    rate = np.array([0.64, 0.64])
+
+    def spoof(t):
+        off = rate * min(max(t - 5.0, 0.0), 15.0)
+        return off, np.zeros(2)  # the position moves, the reported velocity does not
+
+    trace = _flight(spoof, seconds=25.0)
+    first = next(t for t, _, alarm in trace if alarm)
+    assert 5.0 < first < 15.0
+    end_off = trace[-1][1]
+    assert trace[-1][2] and np.linalg.norm(end_off - spoof(25.0)[0]) < 0.3 * np.linalg.norm(spoof(25.0)[0])
+
+
 def test_without_evidence_it_is_pid_bit_for_bit():
     pid, ekf = load_controller("pid"), load_controller("pid-ekf")
     for obs in reference_observations():
