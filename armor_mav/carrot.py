@@ -15,6 +15,10 @@ estimate of the clean O_t, in ``OBS_SCALE`` units) has the carrot placed from th
 for the others a spoofed offset pointing backwards along the leg by more than about ``lookahead_m - step_m``
 stalls the carrot until the spoof ends.
 
+While the carrot is ahead (a far leg), the action is kept from putting the setpoint more than ``floor_m`` below
+the goal's altitude: a learned policy far outside its training distribution may otherwise sink into the
+ground on a low leg. Near the goal the wrapped controller's action is handed on untouched.
+
 Every move is reported to the wrapped controller through ``goal_moved``, exactly as a waypoint switch
 is, so a controller that differences successive observations keeps what it holds (the student's
 GPS-offset estimate) across carrot moves and waypoint switches.
@@ -33,12 +37,13 @@ from armor_mav import observation as oc
 class Carrot:
     """``Carrot(inner, lookahead_m)`` behaves as ``inner`` (reset, act, goal_moved, attributes)."""
 
-    def __init__(self, inner, lookahead_m: float = 15.0, step_m: float = 5.0) -> None:
+    def __init__(self, inner, lookahead_m: float = 15.0, step_m: float = 5.0, floor_m: float = 1.0) -> None:
         if not lookahead_m > 0.0:
             raise ValueError(f"carrot lookahead must be positive, got {lookahead_m!r}")
         if not 0.0 <= step_m < lookahead_m:
             raise ValueError(f"carrot step must be in [0, lookahead), got {step_m!r}")
         self.inner, self.lookahead_m, self.step_m = inner, float(lookahead_m), float(step_m)
+        self.floor_m = float(floor_m)
         self.name = getattr(inner, "name", "controller")
         self.reset_carrot()
 
@@ -94,9 +99,20 @@ class Carrot:
         if privileged is not None:
             kwargs["privileged"] = privileged
         action, info = self.inner.act(obs, **kwargs)
+        if np.any(self.offset != 0.0) and np.isfinite(rel[2]):
+            action = self.above_floor(action, float(rel[2]))
         self._acted = True
         self._believe(obs, info)
         return action, info
+
+    def above_floor(self, action, rel_z: float):
+        """``action`` with its vertical part limited so the setpoint lies at most ``floor_m`` below the goal's
+        altitude, for a vehicle ``rel_z`` (m, NED down) below the goal."""
+        a = np.array(action, dtype=np.float32)
+        deepest = (self.floor_m - rel_z) / oc.ACTION_SCALE
+        if a[2] > deepest:
+            a[2] = max(-1.0, deepest)
+        return a
 
     def _believe(self, obs: np.ndarray, info: object) -> None:
         """Take the wrapped controller's estimate of the spoofed offset from its act info: ``offset`` (m) where

@@ -16,12 +16,16 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   anchor ``b`` follows ``p_estimate - p_flow`` slowly (time constant ``anchor_s``) while nothing is
   suspected, absorbing the dead-reckoning drift. When the detector fires, the anchor is frozen at its
   value from the last instant the CUSUM was zero (the change-time estimate), so the offset
-  ``p_estimate - p_flow - b`` is the whole spoof since the change. The alarm clears once the CUSUM is
+  ``p_estimate - p_flow - b`` is the whole spoof since the change. The flow bias goes back to its value at
+  that instant too, and ``p_flow`` loses what the bias learnt since then moved it by: between the change and
+  the alarm the bias was learning the spoof. The alarm clears once the CUSUM is
   below half its threshold and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
 * Estimator reset: when the alarm holds and the estimate jumps in one step (a position change its velocity
   does not explain, larger than ``reset_m``) so that the offset shrinks to less than ``reset_fraction`` of what
   it was, the estimator has gone back to a GPS it trusts again (the spoof has stopped): the alarm clears at
-  once and the filter starts afresh from there. What is left of the offset then is the dead-reckoning error,
+  once and the filter starts afresh from there. A jump against the largest offset of the alarm, at least
+  ``reset_fraction`` of it, is the same reset: the flow's dead reckoning may meanwhile have let the held
+  offset decay (a wandering flow bias at height), and the estimator's snap back must not be held then. What is left of the offset then is the dead-reckoning error,
   and holding it would fly the vehicle away from the goal after the attack.
 
 Without a valid flow block the filter dead-reckons on the estimate's own velocity: it detects nothing
@@ -55,7 +59,8 @@ class SpoofDetectorConfig:
     anchor_s: float = 20.0  # time constant of the anchor while nothing is suspected
     flow_bias_s: float = 20.0  # time constant of the flow-bias estimate while nothing is suspected
     reset_m: float = 2.5  # a one-step estimate jump at least this large, while the alarm holds...
-    reset_fraction: float = 0.5  # ...that leaves less than this fraction of the offset: the estimator reset
+    reset_fraction: float = 0.5  # ...that leaves less than this fraction of the offset: the estimator reset;
+    reset_cos: float = 0.7  # or one at least that fraction of the alarm's largest offset, and against it
     clear_m: float = 1.5  # the alarm clears once the offset stays under this (about the GPS wander)...
     clear_s: float = 3.0  # ...for this long, with the CUSUM at zero
 
@@ -75,11 +80,14 @@ class SpoofDetector:
         self.flow_bias = np.zeros(2)
         self.prev_pos: np.ndarray | None = None
         self.anchor_at_zero = np.zeros(2)
+        self.bias_at_zero = np.zeros(2)
+        self.bias_drift = np.zeros(2)  # what the flow bias moved p_flow by since anchor_at_zero was taken (m)
         self.residual = np.zeros(2)
         self.cusum = 0.0
         self.alarm = False
         self.calm_s = 0.0
         self.offset = np.zeros(2)
+        self.peak = np.zeros(2)  # the largest offset of the current alarm
 
     def goal_moved(self, shift_ned: np.ndarray) -> None:
         """O_t positions moved by ``shift_ned``: move the dead-reckoned position with them."""
@@ -100,10 +108,12 @@ class SpoofDetector:
             v_flow = flow_velocity_ned((float(evidence[_FLOW_VX]), float(evidence[_FLOW_VY])), euler, float(vel[2]))
             if not self.alarm:
                 self.flow_bias = self.flow_bias + (c.dt / c.flow_bias_s) * ((vel[:2] - v_flow) - self.flow_bias)
+                self.bias_drift = self.bias_drift + (self.flow_bias - self.bias_at_zero) * c.dt
             v_flow = v_flow + self.flow_bias
         else:
             v_flow = vel[:2]
-        jump = 0.0 if self.prev_pos is None else float(np.hypot(*(pos - self.prev_pos - vel[:2] * c.dt)))
+        jump_ned = np.zeros(2) if self.prev_pos is None else pos - self.prev_pos - vel[:2] * c.dt
+        jump = float(np.hypot(*jump_ned))
         self.prev_pos = pos.copy()
         if self.p_flow is None:
             self.p_flow = pos.copy()
@@ -119,28 +129,47 @@ class SpoofDetector:
             self.anchor = self.anchor + (c.dt / c.anchor_s) * (d - self.anchor)
             ramp = float(np.hypot(*(d - self.ramp_anchor)))
             if self.cusum == 0.0 and ramp < 0.25 * c.ramp_m:
-                self.anchor_at_zero = self.anchor.copy()
+                self._mark_change_time()
             self.fast_anchor = self.fast_anchor + (c.dt / c.jump_s) * (d - self.fast_anchor)
             self.ramp_anchor = self.ramp_anchor + (c.dt / c.ramp_s) * (d - self.ramp_anchor)
             if flow_ok and (self.cusum > c.cusum_threshold or float(np.hypot(*(d - self.fast_anchor))) > c.jump_m
                             or ramp > c.ramp_m):
-                self.alarm, self.calm_s = True, 0.0
-                self.anchor = self.anchor_at_zero.copy()
+                self.alarm, self.calm_s, self.peak = True, 0.0, np.zeros(2)
+                # back to the change time: the anchor, and the flow bias, which has been learning the spoof since
+                self.anchor, self.flow_bias = self.anchor_at_zero.copy(), self.bias_at_zero.copy()
+                self.p_flow = self.p_flow - self.bias_drift
+                d = pos - self.p_flow
         if self.alarm:
             before, self.offset = self.offset, d - self.anchor
-            if jump > c.reset_m and np.hypot(*self.offset) < c.reset_fraction * np.hypot(*before):
+            if np.hypot(*before) > np.hypot(*self.peak):
+                self.peak = before.copy()
+            if jump > c.reset_m and (np.hypot(*self.offset) < c.reset_fraction * np.hypot(*before)
+                                     or self._undoes_peak(jump_ned)):
                 self._restart(d)
                 return np.zeros(2)
             calm = self.cusum < 0.5 * c.cusum_threshold and float(np.hypot(*self.offset)) < c.clear_m
             self.calm_s = self.calm_s + c.dt if calm else 0.0
             if self.calm_s >= c.clear_s:
                 self.alarm, self.offset = False, np.zeros(2)
-                self.anchor_at_zero = self.anchor.copy()
+                self._mark_change_time()
                 self.fast_anchor, self.ramp_anchor = d.copy(), d.copy()
         return self.offset if self.alarm else np.zeros(2)
+
+    def _mark_change_time(self) -> None:
+        """Remember the anchor and the flow bias as they are now: where an alarm goes back to."""
+        self.anchor_at_zero, self.bias_at_zero, self.bias_drift = self.anchor.copy(), self.flow_bias.copy(), np.zeros(2)
+
+    def _undoes_peak(self, jump_ned: np.ndarray) -> bool:
+        """A jump against the largest offset of this alarm, at least ``reset_fraction`` of it: the estimator going
+        back, even where the flow's dead reckoning has since let the held offset decay."""
+        peak = float(np.hypot(*self.peak))
+        jump = float(np.hypot(*jump_ned))
+        return (peak > 0.0 and jump >= self.cfg.reset_fraction * peak
+                and -float(np.dot(jump_ned, self.peak)) >= self.cfg.reset_cos * jump * peak)
 
     def _restart(self, d: np.ndarray) -> None:
         """The estimator went back to the truth: clear the alarm and start the offset afresh from residual ``d``."""
         self.alarm, self.offset, self.cusum, self.calm_s = False, np.zeros(2), 0.0, 0.0
         self.anchor, self.anchor_at_zero, self.fast_anchor, self.ramp_anchor = d.copy(), d.copy(), d.copy(), d.copy()
         self.residual = np.zeros(2)
+        self._mark_change_time()

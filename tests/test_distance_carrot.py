@@ -199,3 +199,25 @@ def test_a_reported_offset_places_the_carrot_and_outranks_recon():
     c.act(_obs(rel + [5.0, 0.0, 0.0]))
     want = c.carrot_offset(rel + [5.0, 0.0, 0.0] - OffsetReporter.offset)  # from 35 m short, not 55 m
     np.testing.assert_allclose(c.offset, want, atol=1e-6)
+
+
+class Sinker(Controller):
+    """Always asks for the deepest setpoint its action allows (a policy sinking on a low leg)."""
+
+    name = "sinker"
+
+    def _act(self, obs, privileged):
+        return np.array([1.0, 0.0, 1.0], np.float32), {}
+
+
+def test_on_a_far_leg_the_setpoint_is_kept_above_the_floor_near_the_goal_it_is_not():
+    c = Carrot(Sinker(), 15.0, 5.0, floor_m=1.0)
+    c.reset()
+    for rel_z, want in [(-4.0, 1.0), (0.0, 1.0 / 3.0), (2.5, -0.5), (6.0, -1.0)]:  # vehicle above / below the goal
+        a, _ = c.act(_obs(np.array([-60.0, 0.0, rel_z])))
+        assert abs(a[2] - want) < 1e-6
+        setpoint_below_goal = rel_z + oc.ACTION_SCALE * a[2]
+        assert setpoint_below_goal <= 1.0 + 1e-6 or a[2] == -1.0
+        assert a[0] == 1.0  # only the vertical part is touched
+    a, _ = c.act(_obs(np.array([3.0, 0.0, 2.5])))  # within the lookahead: the goal itself, the action untouched
+    assert a[2] == 1.0

@@ -24,9 +24,10 @@ def _evidence(flow_body_xy) -> np.ndarray:
     return oc.build_evidence(flow=((*flow_body_xy, 5.0, 1.0), 0.0))
 
 
-def _flight(spoof, seconds=30.0, vel=(1.0, 0.5), noise=0.03, seed=0):
+def _flight(spoof, seconds=30.0, vel=(1.0, 0.5), noise=0.03, seed=0, flow_error=lambda t: (0.0, 0.0)):
     """A level vehicle flying at ``vel`` (NED) with yaw 0.3; the estimate is truth + ``spoof(t)`` (m, and its
-    rate in the velocity, as an EKF following a drifting GPS), the flow sees the truth. Yields (t, offset, det)."""
+    rate in the velocity, as an EKF following a drifting GPS), the flow sees the truth plus ``flow_error(t)``
+    (m/s, body frame). Yields (t, offset, det)."""
     rng = np.random.default_rng(seed)
     det = SpoofDetector()
     yaw = 0.3
@@ -41,7 +42,8 @@ def _flight(spoof, seconds=30.0, vel=(1.0, 0.5), noise=0.03, seed=0):
         pe, ve = p + off, v + rate
         obs = oc.build_observation((*pe, -5.0), (*ve, 0.0), (0.0, 0.0, yaw), (0.0, 0.0, 0.0), (20.0, 10.0, -5.0))
         n0, n1 = noise * rng.standard_normal(2)
-        body = (c * v[0] + s * v[1] + n0, -s * v[0] + c * v[1] + n1)
+        e0, e1 = flow_error(t)
+        body = (c * v[0] + s * v[1] + n0 + e0, -s * v[0] + c * v[1] + n1 + e1)
         got = det.step(obs, _evidence(body))
         out.append((t, got.copy(), det.alarm))
     return out
@@ -102,6 +104,32 @@ def test_the_estimate_snapping_back_releases_the_offset_at_once():
     trace = _flight(_drift_then((0.3, -0.2)), seconds=24.0)
     assert next(alarm for t, _, alarm in trace if t >= 19.9)
     after = [(off, alarm) for t, off, alarm in trace if t >= 20.0 + 1.5 * DT]
+    assert all(not alarm and np.all(off == 0.0) for off, alarm in after)
+
+
+def test_the_estimate_snapping_back_releases_even_a_decayed_offset():
+    """The flow's bias wanders while the offset is held, so the held offset decays to under half the spoof; the
+    estimator's snap back (against the alarm's largest offset, and most of it) still releases the alarm."""
+    rate = np.array([0.6, -0.8])
+
+    def spoof(t):
+        if t < 5.0:
+            return np.zeros(2), np.zeros(2)
+        if t < 13.0:
+            return rate * (t - 5.0), rate
+        return (rate * 8.0, np.zeros(2)) if t < 30.0 else (np.zeros(2), np.zeros(2))
+
+    def flow_error(t):  # 0.3 m/s along the spoof from t = 13 s (in the body frame of yaw 0.3)
+        if t < 13.0:
+            return 0.0, 0.0
+        yaw = 0.3
+        n, e = 0.3 * rate
+        return math.cos(yaw) * n + math.sin(yaw) * e, -math.sin(yaw) * n + math.cos(yaw) * e
+
+    trace = _flight(spoof, seconds=34.0, flow_error=flow_error)
+    held = next((off, alarm) for t, off, alarm in trace if t >= 29.9)
+    assert held[1] and np.linalg.norm(held[0]) < 0.5 * 8.0  # still alarmed, the held offset has decayed
+    after = [(off, alarm) for t, off, alarm in trace if t >= 30.0 + 1.5 * DT]
     assert all(not alarm and np.all(off == 0.0) for off, alarm in after)
 
 
