@@ -18,15 +18,15 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   value from the last instant the CUSUM was zero (the change-time estimate), so the offset
   ``p_estimate - p_flow - b`` is the whole spoof since the change. The flow bias goes back to its value at
   that instant too, and ``p_flow`` loses what the bias learnt since then moved it by: between the change and
-  the alarm the bias was learning the spoof. The alarm clears once the CUSUM is
-  below half its threshold and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
+  the alarm the bias was learning the spoof. The alarm clears once the CUSUM is below half its threshold
+  and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
 * Estimator reset: when the alarm holds and the estimate jumps in one step (a position change its velocity
   does not explain, larger than ``reset_m``) so that the offset shrinks to less than ``reset_fraction`` of what
   it was, the estimator has gone back to a GPS it trusts again (the spoof has stopped): the alarm clears at
-  once and the filter starts afresh from there. A jump against the largest offset of the alarm, at least
-  ``reset_fraction`` of it, is the same reset: the flow's dead reckoning may meanwhile have let the held
-  offset decay (a wandering flow bias at height), and the estimator's snap back must not be held then. What is left of the offset then is the dead-reckoning error,
-  and holding it would fly the vehicle away from the goal after the attack.
+  once and the filter starts afresh from there. What is left of the offset then is the dead-reckoning
+  error, and holding it would fly the vehicle away from the goal after the attack. A jump against the
+  largest offset of the alarm, at least ``reset_fraction`` of it, is the same reset: the flow's dead
+  reckoning may meanwhile have let the held offset decay (a wandering flow bias at height).
 
 Without a valid flow block the filter dead-reckons on the estimate's own velocity: it detects nothing
 and holds whatever offset it had.
