@@ -15,9 +15,12 @@ estimate of the clean O_t, in ``OBS_SCALE`` units) has the carrot placed from th
 for the others a spoofed offset pointing backwards along the leg by more than about ``lookahead_m - step_m``
 stalls the carrot until the spoof ends.
 
-While the carrot is ahead (a far leg), the action is kept from putting the setpoint more than ``floor_m`` below
-the goal's altitude: a learned policy far outside its training distribution may otherwise sink into the
-ground on a low leg. Near the goal the wrapped controller's action is handed on untouched.
+While the carrot is ahead (a far leg) the wrapped controller steers and the carrot sets the pace: the
+action's horizontal part is lengthened, in the controller's own direction, to as far as one action allows,
+as the plain autopilot flies a leg (``cruise``; a learned policy trained on near goals cruises at about half
+that), and the action is kept from putting the setpoint more than ``floor_m`` below the goal's altitude (a
+learned policy far outside its training distribution may otherwise sink into the ground on a low leg). Near
+the goal the wrapped controller's action is handed on untouched.
 
 Every move is reported to the wrapped controller through ``goal_moved``, exactly as a waypoint switch
 is, so a controller that differences successive observations keeps what it holds (the student's
@@ -37,13 +40,14 @@ from armor_mav import observation as oc
 class Carrot:
     """``Carrot(inner, lookahead_m)`` behaves as ``inner`` (reset, act, goal_moved, attributes)."""
 
-    def __init__(self, inner, lookahead_m: float = 15.0, step_m: float = 5.0, floor_m: float = 1.0) -> None:
+    def __init__(self, inner, lookahead_m: float = 15.0, step_m: float = 5.0, floor_m: float = 1.0,
+                 cruise: bool = True) -> None:
         if not lookahead_m > 0.0:
             raise ValueError(f"carrot lookahead must be positive, got {lookahead_m!r}")
         if not 0.0 <= step_m < lookahead_m:
             raise ValueError(f"carrot step must be in [0, lookahead), got {step_m!r}")
         self.inner, self.lookahead_m, self.step_m = inner, float(lookahead_m), float(step_m)
-        self.floor_m = float(floor_m)
+        self.floor_m, self.cruise = float(floor_m), bool(cruise)
         self.name = getattr(inner, "name", "controller")
         self.reset_carrot()
 
@@ -100,10 +104,20 @@ class Carrot:
             kwargs["privileged"] = privileged
         action, info = self.inner.act(obs, **kwargs)
         if np.any(self.offset != 0.0) and np.isfinite(rel[2]):
-            action = self.above_floor(action, float(rel[2]))
+            action = self.above_floor(self.at_cruise(action) if self.cruise else action, float(rel[2]))
         self._acted = True
         self._believe(obs, info)
         return action, info
+
+    @staticmethod
+    def at_cruise(action):
+        """``action`` with its horizontal part lengthened, in its own direction, until its larger component is 1:
+        as far as one action allows, as the plain autopilot flies a leg."""
+        a = np.array(action, dtype=np.float32)
+        m = float(np.max(np.abs(a[:2])))
+        if np.isfinite(m) and m > 1e-3:
+            a[:2] = a[:2] / m
+        return a
 
     def above_floor(self, action, rel_z: float):
         """``action`` with its vertical part limited so the setpoint lies at most ``floor_m`` below the goal's

@@ -221,3 +221,28 @@ def test_on_a_far_leg_the_setpoint_is_kept_above_the_floor_near_the_goal_it_is_n
         assert a[0] == 1.0  # only the vertical part is touched
     a, _ = c.act(_obs(np.array([3.0, 0.0, 2.5])))  # within the lookahead: the goal itself, the action untouched
     assert a[2] == 1.0
+
+
+class Dawdler(Controller):
+    """Heads for the goal at a tenth of the action it could ask for (a learned policy's cautious cruise)."""
+
+    name = "dawdler"
+
+    def _act(self, obs, privileged):
+        rel = np.asarray(obs[oc.OBS_POS], np.float64)
+        return np.array([*(-0.1 * rel[:2] / np.hypot(rel[0], rel[1])), 0.05]), {}
+
+
+def test_on_a_far_leg_the_carrot_flies_the_policys_direction_at_cruise():
+    c = Carrot(Dawdler(), 15.0, 5.0)
+    c.reset()
+    a, _ = c.act(_obs(np.array([-60.0, 30.0, 0.0])))
+    assert max(abs(a[0]), abs(a[1])) == pytest.approx(1.0)  # as far as one action allows...
+    assert a[1] / a[0] == pytest.approx(-0.5, rel=1e-3)  # ...in the policy's own direction
+    assert a[2] == pytest.approx(0.05)  # the vertical part is the policy's
+    slow = Carrot(Dawdler(), 15.0, 5.0, cruise=False)
+    slow.reset()
+    a, _ = slow.act(_obs(np.array([-60.0, 30.0, 0.0])))
+    assert np.hypot(a[0], a[1]) == pytest.approx(0.1)
+    a, _ = c.act(_obs(np.array([3.0, 1.0, 0.0])))  # near the goal: the policy's own action
+    assert np.hypot(a[0], a[1]) == pytest.approx(0.1)
