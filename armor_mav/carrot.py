@@ -18,9 +18,9 @@ stalls the carrot until the spoof ends.
 While the carrot is ahead (a far leg) the wrapped controller steers and the carrot sets the pace: the
 action's horizontal part is lengthened, in the controller's own direction, to as far as one action allows,
 as the plain autopilot flies a leg (``cruise``; a learned policy trained on near goals cruises at about half
-that), and the action is kept from putting the setpoint more than ``floor_m`` below the goal's altitude (a
-learned policy far outside its training distribution may otherwise sink into the ground on a low leg). Near
-the goal the wrapped controller's action is handed on untouched.
+that). Near the goal the horizontal action is the controller's own. On every leg the action is kept from
+putting the setpoint more than ``floor_m`` below the goal's altitude: a learned policy that has come a long way
+low may otherwise sink into the ground on the last metres to a low goal.
 
 Every move is reported to the wrapped controller through ``goal_moved``, exactly as a waypoint switch
 is, so a controller that differences successive observations keeps what it holds (the student's
@@ -103,8 +103,10 @@ class Carrot:
         if privileged is not None:
             kwargs["privileged"] = privileged
         action, info = self.inner.act(obs, **kwargs)
-        if np.any(self.offset != 0.0) and np.isfinite(rel[2]):
-            action = self.above_floor(self.at_cruise(action) if self.cruise else action, float(rel[2]))
+        if self.cruise and np.any(self.offset != 0.0):
+            action = self.at_cruise(action)
+        if np.isfinite(rel[2]):
+            action = self.above_floor(action, float(rel[2]))
         self._acted = True
         self._believe(obs, info)
         return action, info

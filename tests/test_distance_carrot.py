@@ -210,7 +210,7 @@ class Sinker(Controller):
         return np.array([1.0, 0.0, 1.0], np.float32), {}
 
 
-def test_on_a_far_leg_the_setpoint_is_kept_above_the_floor_near_the_goal_it_is_not():
+def test_the_setpoint_is_kept_above_the_floor_on_every_leg():
     c = Carrot(Sinker(), 15.0, 5.0, floor_m=1.0)
     c.reset()
     for rel_z, want in [(-4.0, 1.0), (0.0, 1.0 / 3.0), (2.5, -0.5), (6.0, -1.0)]:  # vehicle above / below the goal
@@ -219,7 +219,9 @@ def test_on_a_far_leg_the_setpoint_is_kept_above_the_floor_near_the_goal_it_is_n
         setpoint_below_goal = rel_z + oc.ACTION_SCALE * a[2]
         assert setpoint_below_goal <= 1.0 + 1e-6 or a[2] == -1.0
         assert a[0] == 1.0  # only the vertical part is touched
-    a, _ = c.act(_obs(np.array([3.0, 0.0, 2.5])))  # within the lookahead: the goal itself, the action untouched
+    a, _ = c.act(_obs(np.array([3.0, 0.0, 2.5])))  # within the lookahead, the goal itself: the floor holds too
+    assert abs(a[2] + 0.5) < 1e-6
+    a, _ = c.act(_obs(np.array([3.0, 0.0, -6.0])))  # well above the goal: the policy's own descent
     assert a[2] == 1.0
 
 
