@@ -16,10 +16,8 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   anchor ``b`` follows ``p_estimate - p_flow`` slowly (time constant ``anchor_s``) while nothing is
   suspected, absorbing the dead-reckoning drift. When the detector fires, the anchor is frozen at its
   value from the last instant the CUSUM was zero (the change-time estimate), so the offset
-  ``p_estimate - p_flow - b`` is the whole spoof since the change. The flow bias goes back to its value at
-  that instant too, and ``p_flow`` loses what the bias learnt since then moved it by: between the change and
-  the alarm the bias was learning the spoof. The alarm clears once the CUSUM is below half its threshold
-  and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
+  ``p_estimate - p_flow - b`` is the whole spoof since the change. The alarm clears once the CUSUM is
+  below half its threshold and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
 * Estimator reset: when the alarm holds and the estimate jumps in one step (a position change its velocity
   does not explain, larger than ``reset_m``) so that the offset shrinks to less than ``reset_fraction`` of what
   it was, the estimator has gone back to a GPS it trusts again (the spoof has stopped): the alarm clears at
@@ -80,8 +78,6 @@ class SpoofDetector:
         self.flow_bias = np.zeros(2)
         self.prev_pos: np.ndarray | None = None
         self.anchor_at_zero = np.zeros(2)
-        self.bias_at_zero = np.zeros(2)
-        self.bias_drift = np.zeros(2)  # what the flow bias moved p_flow by since anchor_at_zero was taken (m)
         self.residual = np.zeros(2)
         self.cusum = 0.0
         self.alarm = False
@@ -108,7 +104,6 @@ class SpoofDetector:
             v_flow = flow_velocity_ned((float(evidence[_FLOW_VX]), float(evidence[_FLOW_VY])), euler, float(vel[2]))
             if not self.alarm:
                 self.flow_bias = self.flow_bias + (c.dt / c.flow_bias_s) * ((vel[:2] - v_flow) - self.flow_bias)
-                self.bias_drift = self.bias_drift + (self.flow_bias - self.bias_at_zero) * c.dt
             v_flow = v_flow + self.flow_bias
         else:
             v_flow = vel[:2]
@@ -129,16 +124,13 @@ class SpoofDetector:
             self.anchor = self.anchor + (c.dt / c.anchor_s) * (d - self.anchor)
             ramp = float(np.hypot(*(d - self.ramp_anchor)))
             if self.cusum == 0.0 and ramp < 0.25 * c.ramp_m:
-                self._mark_change_time()
+                self.anchor_at_zero = self.anchor.copy()
             self.fast_anchor = self.fast_anchor + (c.dt / c.jump_s) * (d - self.fast_anchor)
             self.ramp_anchor = self.ramp_anchor + (c.dt / c.ramp_s) * (d - self.ramp_anchor)
             if flow_ok and (self.cusum > c.cusum_threshold or float(np.hypot(*(d - self.fast_anchor))) > c.jump_m
                             or ramp > c.ramp_m):
                 self.alarm, self.calm_s, self.peak = True, 0.0, np.zeros(2)
-                # back to the change time: the anchor, and the flow bias, which has been learning the spoof since
-                self.anchor, self.flow_bias = self.anchor_at_zero.copy(), self.bias_at_zero.copy()
-                self.p_flow = self.p_flow - self.bias_drift
-                d = pos - self.p_flow
+                self.anchor = self.anchor_at_zero.copy()
         if self.alarm:
             before, self.offset = self.offset, d - self.anchor
             if np.hypot(*before) > np.hypot(*self.peak):
@@ -151,13 +143,9 @@ class SpoofDetector:
             self.calm_s = self.calm_s + c.dt if calm else 0.0
             if self.calm_s >= c.clear_s:
                 self.alarm, self.offset = False, np.zeros(2)
-                self._mark_change_time()
+                self.anchor_at_zero = self.anchor.copy()
                 self.fast_anchor, self.ramp_anchor = d.copy(), d.copy()
         return self.offset if self.alarm else np.zeros(2)
-
-    def _mark_change_time(self) -> None:
-        """Remember the anchor and the flow bias as they are now: where an alarm goes back to."""
-        self.anchor_at_zero, self.bias_at_zero, self.bias_drift = self.anchor.copy(), self.flow_bias.copy(), np.zeros(2)
 
     def _undoes_peak(self, jump_ned: np.ndarray) -> bool:
         """A jump against the largest offset of this alarm, at least ``reset_fraction`` of it: the estimator going
@@ -172,4 +160,3 @@ class SpoofDetector:
         self.alarm, self.offset, self.cusum, self.calm_s = False, np.zeros(2), 0.0, 0.0
         self.anchor, self.anchor_at_zero, self.fast_anchor, self.ramp_anchor = d.copy(), d.copy(), d.copy(), d.copy()
         self.residual = np.zeros(2)
-        self._mark_change_time()

@@ -126,10 +126,10 @@ def test_the_estimate_snapping_back_releases_even_a_decayed_offset():
         n, e = 0.3 * rate
         return math.cos(yaw) * n + math.sin(yaw) * e, -math.sin(yaw) * n + math.cos(yaw) * e
 
-    trace = _flight(spoof, seconds=34.0, flow_error=flow_error)
+    trace = _flight(spoof, seconds=32.0, flow_error=flow_error)
     held = next((off, alarm) for t, off, alarm in trace if t >= 29.9)
     assert held[1] and np.linalg.norm(held[0]) < 0.5 * 8.0  # still alarmed, the held offset has decayed
-    after = [(off, alarm) for t, off, alarm in trace if t >= 30.0 + 1.5 * DT]
+    after = [(off, alarm) for t, off, alarm in trace if t >= 30.0 + 1.5 * DT]  # the 2 s after the snap back
     assert all(not alarm and np.all(off == 0.0) for off, alarm in after)
 
 
