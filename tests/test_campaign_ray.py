@@ -110,12 +110,14 @@ def test_killed_ray_worker_loses_and_duplicates_no_mission(local_ray, local_engi
 
 @pytest.mark.timeout(120)
 def test_resume_completes_an_interrupted_campaign_with_the_same_table(local_engine, tmp_path):
-    cmd = [sys.executable, "-m", "armor_mav.cli", "campaign", str(SMOKE), "--out", str(tmp_path), "--workers", "2",
+    # one worker: the missions land one after the other, seconds apart, so the Ctrl-C after the first reliably
+    # falls inside the campaign (with two, both workers' last missions could land before a starved test woke)
+    cmd = [sys.executable, "-m", "armor_mav.cli", "campaign", str(SMOKE), "--out", str(tmp_path), "--workers", "1",
            "--quiet"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.time() + 90
     while time.time() < deadline and not read_records(tmp_path / RESULTS_FILE)[1] and p.poll() is None:
-        time.sleep(0.05)
+        time.sleep(0.02)
     os.killpg(p.pid, signal.SIGINT)  # Ctrl-C, as a terminal sends it to the whole process group
     p.communicate(timeout=30)
     done_before = len(read_records(tmp_path / RESULTS_FILE)[1])
