@@ -114,7 +114,10 @@ def test_resume_completes_an_interrupted_campaign_with_the_same_table(local_engi
     # falls inside the campaign (with two, both workers' last missions could land before a starved test woke)
     cmd = [sys.executable, "-m", "armor_mav.cli", "campaign", str(SMOKE), "--out", str(tmp_path), "--workers", "1",
            "--quiet"]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    # SIGINT back to its default in the child: a test run started in the background by a shell (``cmd &``)
+    # inherits SIGINT ignored, and an ignored Ctrl-C would not interrupt the campaign
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 90
     while time.time() < deadline and not read_records(tmp_path / RESULTS_FILE)[1] and p.poll() is None:
         time.sleep(0.02)
