@@ -110,8 +110,8 @@ def test_killed_ray_worker_loses_and_duplicates_no_mission(local_ray, local_engi
 
 @pytest.mark.timeout(120)
 def test_resume_completes_an_interrupted_campaign_with_the_same_table(local_engine, tmp_path):
-    # one worker: the missions land one after the other, seconds apart, so the Ctrl-C after the first reliably
-    # falls inside the campaign (with two, both workers' last missions could land before a starved test woke)
+    # one worker: the missions land one after the other, seconds apart, so the Ctrl-C after the first falls
+    # well inside the campaign
     cmd = [sys.executable, "-m", "armor_mav.cli", "campaign", str(SMOKE), "--out", str(tmp_path), "--workers", "1",
            "--quiet"]
     # SIGINT back to its default in the child: a test run started in the background by a shell (``cmd &``)
