@@ -84,8 +84,9 @@ def test_a_drift_is_detected_and_its_offset_recovered_then_released():
     assert not trace[-1][2] and np.all(trace[-1][1] == 0.0)  # released after the spoof ended
 
 
-def _drift_then(after):
-    """1 m/s of drift from t = 5 s for 8 s, held to t = 20 s; from then on ``after`` (m) is the spoofed offset."""
+def _drift_then(after, held_until=20.0):
+    """1 m/s of drift from t = 5 s for 8 s, held to ``held_until``; from then on ``after`` (m) is the spoofed
+    offset."""
     rate = np.array([0.6, -0.8])
 
     def spoof(t):
@@ -93,7 +94,7 @@ def _drift_then(after):
             return np.zeros(2), np.zeros(2)
         if t < 13.0:
             return rate * (t - 5.0), rate
-        return (rate * 8.0, np.zeros(2)) if t < 20.0 else (np.asarray(after, float), np.zeros(2))
+        return (rate * 8.0, np.zeros(2)) if t < held_until else (np.asarray(after, float), np.zeros(2))
 
     return spoof
 
@@ -111,13 +112,7 @@ def test_the_estimate_snapping_back_releases_even_a_decayed_offset():
     """The flow's bias wanders while the offset is held, so the held offset decays to under half the spoof; the
     estimator's snap back (against the alarm's largest offset, and most of it) still releases the alarm."""
     rate = np.array([0.6, -0.8])
-
-    def spoof(t):
-        if t < 5.0:
-            return np.zeros(2), np.zeros(2)
-        if t < 13.0:
-            return rate * (t - 5.0), rate
-        return (rate * 8.0, np.zeros(2)) if t < 30.0 else (np.zeros(2), np.zeros(2))
+    spoof = _drift_then((0.0, 0.0), held_until=30.0)
 
     def flow_error(t):  # 0.3 m/s along the spoof from t = 13 s (in the body frame of yaw 0.3)
         if t < 13.0:
