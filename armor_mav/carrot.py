@@ -131,15 +131,22 @@ class Carrot:
         return a
 
     def _believe(self, obs: np.ndarray, info: object) -> None:
-        """Take the wrapped controller's estimate of the spoofed offset from its act info: ``offset`` (m) where
-        it reports one (pid-ekf, armor-ekf: their filter's), else what ``recon`` implies."""
-        if not isinstance(info, dict):
-            return
-        if np.shape(info.get("offset")) == (3,):
-            b = np.asarray(info["offset"], np.float64)
-        elif np.shape(info.get("recon")) == (oc.OBS_DIM,):
-            b = obs[oc.OBS_POS] - np.asarray(info["recon"], np.float64)[oc.OBS_POS] * oc.OBS_SCALE[oc.OBS_POS]
-        else:
-            return
-        if np.all(np.isfinite(b)):
+        """Keep the wrapped controller's estimate of the spoofed offset, where its act info gives one."""
+        b = believed_offset(obs, info)
+        if b is not None:
             self.believed_offset = b
+
+
+def believed_offset(obs: np.ndarray, info: object) -> np.ndarray | None:
+    """A controller's estimate of the spoofed position offset (NED m, estimate minus truth) from the act info it
+    returned for O_t ``obs``: ``offset`` (m) where it reports one (pid-ekf, armor-ekf: their filter's), else what
+    its ``recon`` (the student's clean O_t) implies; None where it says nothing finite."""
+    if not isinstance(info, dict):
+        return None
+    if np.shape(info.get("offset")) == (3,):
+        b = np.asarray(info["offset"], np.float64)
+    elif np.shape(info.get("recon")) == (oc.OBS_DIM,):
+        b = np.asarray(obs, np.float64)[oc.OBS_POS] - np.asarray(info["recon"], np.float64)[oc.OBS_POS] * oc.OBS_SCALE[oc.OBS_POS]
+    else:
+        return None
+    return b if np.all(np.isfinite(b)) else None

@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 from sitl_support import REPO, Intruder, Sitl, command, wait_for, wait_until_found
@@ -261,9 +262,10 @@ def test_bad_url_from_the_shell():
     assert p.returncode == 2 and p.stderr.strip().count("\n") == 0 and "HOST:PORT" in p.stderr, p.stderr
 
 
-def _fly_armor_through_injected_gps_spoof(tmp_path, injection: str, controller: str = "armor"):
-    """SITL + daemon with ``controller``; MAV_CMD_INJECT_FAILURE (GPS, wrong) once in OFFBOARD. Returns the GCS's
-    STATUSTEXTs, the flight log, its summary and the STATUSTEXTs the daemon sent."""
+def _fly_armor_through_injected_gps_spoof(tmp_path, injection: str, controller: str = "armor",
+                                          flight: tuple[str, ...] = ("--goal", "20,0,-5", "--fly-for", "30")):
+    """SITL + daemon with ``controller`` flying ``flight``; MAV_CMD_INJECT_FAILURE (GPS, wrong) once in OFFBOARD.
+    Returns the GCS's STATUSTEXTs, the flight log, its summary and the STATUSTEXTs the daemon sent."""
     sitl = Sitl(tmp_path / "sitl.log", "--lockstep", "--truth-on-companion", "--seed", "3", "--injection", injection)
     gcs = sitl.connect("gcs", source_system=255, source_component=190)
     texts: list[str] = []
@@ -271,7 +273,7 @@ def _fly_armor_through_injected_gps_spoof(tmp_path, injection: str, controller: 
         one = struct.unpack("<f", struct.pack("<i", 1))[0]  # PX4 sends integers byte-wise in the float
         gcs.mav.param_set_send(1, 1, b"SYS_FAILURE_EN", one, mavlink.MAV_PARAM_TYPE_INT32)
         assert wait_for(gcs, "PARAM_VALUE", lambda m: m.param_id == "SYS_FAILURE_EN" and m.param_value == one, 5)
-        d = Daemon(sitl, tmp_path, "--controller", controller, "--takeoff", "5", "--goal", "20,0,-5", "--fly-for", "30")
+        d = Daemon(sitl, tmp_path, "--controller", controller, "--takeoff", "5", *flight)
         assert _wait_mode(gcs, OFFBOARD, 40), d.text()
         ack = command(gcs, mavlink.MAV_CMD_INJECT_FAILURE, mavlink.FAILURE_UNIT_SENSOR_GPS, mavlink.FAILURE_TYPE_WRONG)
         assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
@@ -325,6 +327,21 @@ def test_armor_ekf_under_gps_spoof_of_the_autopilot_estimator_alerts_and_arrives
     texts, fl, s, sent = _fly_armor_through_injected_gps_spoof(tmp_path, "estimator", "armor-ekf")
     assert any(t.startswith("ARMOR: GPS spoofing suspected (p=") for t in sent), sent
     assert s["attacks_detected"] == 1, s
+    assert s["final_error_true_m"] < 5.0, s
+
+
+def test_pid_ekf_reaches_its_waypoints_through_a_spoof_it_holds(tmp_path):
+    """Waypoints are judged at the position the controller believes true: pid-ekf holds the spoofed offset, so the
+    estimate never comes within the acceptance radius of a goal, yet the mission goes on and ends at the goal."""
+    mission = tmp_path / "mission.toml"
+    mission.write_text("waypoints = [[12.0, 0.0, -5.0], [20.0, 8.0, -5.0]]\n")
+    texts, fl, s, sent = _fly_armor_through_injected_gps_spoof(
+        tmp_path, "estimator", "pid-ekf", ("--mission", str(mission), "--exit-at-goal", "--fly-for", "60"))
+    assert any(t.startswith("ARMOR: GPS spoofing suspected") for t in sent), sent
+    assert "ARMOR: goal reached" in sent, sent
+    last = fl.ticks[-1]
+    assert last["wp"] == 1, last["wp"]
+    assert np.linalg.norm(np.subtract(last["pos"], last["goal"])) > 3.0, last  # the estimate: still spoofed
     assert s["final_error_true_m"] < 5.0, s
 
 

@@ -18,7 +18,7 @@ class DaemonConfig:
     controller: str = "pid"
     sysid: int | None = None  # the autopilot to fly; None = the first one heard
     waypoints: list[tuple[float, float, float]] = field(default_factory=lambda: [(0.0, 0.0, -5.0)])
-    acceptance_radius: float = 1.0  # m, estimated distance that counts as "at the waypoint"
+    acceptance_radius: float = 1.0  # m, distance that counts as "at the waypoint" (from the believed position)
     settle_s: float = 1.0  # s (autopilot time) inside the radius before the waypoint counts
     takeoff_alt: float | None = None
     rate_hz: float = CONTROL_HZ

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from armor_mav.carrot import believed_offset
 from armor_mav.daemon.alerts import Alert, AttackDetector
 from armor_mav.daemon.config import DaemonConfig
 from armor_mav.daemon.controller_adapter import plain_info
@@ -146,7 +147,7 @@ class TickOutcome:
     stops: list[tuple[int, str]] = field(default_factory=list)  # (exit code, reason)
     notes: list[str] = field(default_factory=list)  # progress lines for the console
     error: str = ""  # an internal error to report
-    distance: float = 0.0  # estimated distance to the tick's goal (m)
+    distance: float = 0.0  # distance from the believed position to the tick's goal (m)
 
 
 class ControlTick:
@@ -265,15 +266,24 @@ class ControlTick:
                             d.action.tolist(), d.setpoint.tolist(), v.setpoint.tolist(), v.ok, v.reason,
                             d.compute_s * 1e6, latency_us, sorted(self.detector.active), info)
         out = TickOutcome(record, texts, records, alerts, stops, error=error)
-        out.distance = self._progress(d.pos, d.t_s, out)
+        out.distance = self._progress(self._believed_position(d), d.t_s, out)
         if self._active_since is None:
             self._active_since = d.t_s
         elif self.cfg.fly_for_s is not None and d.t_s - self._active_since >= self.cfg.fly_for_s:
             out.stops.append((EXIT_OK, f"flew for {self.cfg.fly_for_s:g} s"))
         return out
 
+    def _believed_position(self, d: Decision) -> np.ndarray:
+        """Where the controller believes the vehicle truly is: the estimate less the spoofed offset it measures (a
+        carrot's is kept in the carrot's own O_t). Waypoints are judged there: a controller that holds a spoofed
+        offset parks the estimate that far from the goal it flies the vehicle to."""
+        held = getattr(self.ctrl, "believed_offset", None)
+        off = held if held is not None else believed_offset(d.obs, d.info)
+        return d.pos if off is None else d.pos - np.asarray(off, dtype=float)
+
     def _progress(self, pos: np.ndarray, t_s: float, out: TickOutcome) -> float:
-        """Move on to the next waypoint after ``settle_s`` inside the acceptance radius; returns the distance."""
+        """Move on to the next waypoint after ``settle_s`` with the believed position (:meth:`_believed_position`)
+        inside the acceptance radius; returns its distance to the goal."""
         dist = float(np.linalg.norm(pos - self.goal))
         if dist > self.cfg.acceptance_radius:
             self._settle_since = None
