@@ -146,7 +146,8 @@ def believed_offset(obs: np.ndarray, info: object) -> np.ndarray | None:
     if np.shape(info.get("offset")) == (3,):
         b = np.asarray(info["offset"], np.float64)
     elif np.shape(info.get("recon")) == (oc.OBS_DIM,):
-        b = np.asarray(obs, np.float64)[oc.OBS_POS] - np.asarray(info["recon"], np.float64)[oc.OBS_POS] * oc.OBS_SCALE[oc.OBS_POS]
+        recon_pos = np.asarray(info["recon"], np.float64)[oc.OBS_POS] * oc.OBS_SCALE[oc.OBS_POS]
+        b = np.asarray(obs, np.float64)[oc.OBS_POS] - recon_pos
     else:
         return None
     return b if np.all(np.isfinite(b)) else None
