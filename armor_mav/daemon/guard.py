@@ -9,8 +9,9 @@ from collections.abc import Callable
 
 import numpy as np
 
+from armor_mav.daemon.autopilot_modes import ARDUPILOT
 from armor_mav.daemon.config import DaemonConfig
-from armor_mav.daemon.phases import ACTIVE, EXIT_LINK_LOST, KEEPALIVE_PHASES
+from armor_mav.daemon.phases import ACTIVE, EXIT_LINK_LOST, keeps_alive
 from armor_mav.daemon.recorder import FlightRecorder
 from armor_mav.daemon.records import SafetyRecord
 from armor_mav.daemon.sender import Sender
@@ -104,7 +105,7 @@ class Watchdog:
         if st.sysid is not None and st.heartbeat_age() > self.cfg.heartbeat_timeout_s:
             self.request_stop(EXIT_LINK_LOST, f"link lost: no heartbeat for {self.cfg.heartbeat_timeout_s:.0f} s")
         phase = self.phase()
-        if phase not in KEEPALIVE_PHASES and phase != ACTIVE:
+        if not keeps_alive(phase, st.kind == ARDUPILOT) and phase != ACTIVE:
             return
         age = st.telemetry_age()
         if age <= self.cfg.stale_wall_s:

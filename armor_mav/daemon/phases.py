@@ -23,6 +23,13 @@ COMMANDING_PHASES = (TAKEOFF, PRESTREAM, ACTIVE, HANDBACK)
 KEEPALIVE_PHASES = (SETUP, TAKEOFF, PRESTREAM, HANDBACK)
 
 
+def keeps_alive(phase: str, ardupilot: bool) -> bool:
+    """Whether a tick in ``phase`` sends a hold setpoint (``KEEPALIVE_PHASES``). Not during ArduPilot's take-off:
+    ArduCopter needs no setpoint stream in GUIDED, and a position target there ends its NAV_TAKEOFF at once
+    (measured on ArduCopter SITL: targets at the position on the ground kept it there until it disarmed itself)."""
+    return phase in KEEPALIVE_PHASES and not (ardupilot and phase == TAKEOFF)
+
+
 class Stop(Exception):
     """Ends the mission sequence with an exit code."""
 

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from armor_mav import __version__
+from armor_mav.daemon.autopilot_modes import ARDUPILOT
 from armor_mav.daemon.config import DaemonConfig
 from armor_mav.daemon.connection import MavlinkConnection
 from armor_mav.daemon.controller_adapter import fast_act
@@ -37,10 +38,10 @@ from armor_mav.daemon.phases import (
     EXIT_LINK_LOST,
     EXIT_LOG_FAILED,
     EXIT_OK,
-    KEEPALIVE_PHASES,
     SETUP,
     TAKEOFF,
     Stop,
+    keeps_alive,
 )
 from armor_mav.daemon.recorder import FlightRecorder
 from armor_mav.daemon.records import StateRecord
@@ -222,7 +223,7 @@ class Daemon:
     def _tick(self, lp: Any) -> None:
         if self.phase == ACTIVE:
             self._control(lp, self.state.attitude)
-        elif self.phase in KEEPALIVE_PHASES:
+        elif keeps_alive(self.phase, self.state.kind == ARDUPILOT):
             self.tx.position(self.tick.hold(self.state.position()))
 
     def _control(self, lp: Any, att: Any) -> None:
