@@ -107,6 +107,38 @@ def test_boot_refused_arming_auto_disarm_takeoff_guided_flight(tmp_path):
         sitl.stop()
 
 
+def test_a_position_target_during_the_takeoff_keeps_the_vehicle_on_the_ground_until_it_disarms(tmp_path):
+    """Measured on ArduCopter SITL: GUIDED, arm, NAV_TAKEOFF to 5 m, then position targets at the spot on the ground
+    at 10 Hz: the take-off ends where it stands; the vehicle never climbs and disarms DISARM_DELAY s after arming."""
+    sitl = ApSitl(tmp_path / "sitl.log", "--boot-delay", "0", "--speed", "5")
+    c = sitl.connect()
+    try:
+        c.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_ALL, 10, 1)
+        param_set(c, "DISARM_DELAY", 3)
+        assert mode(c, GUIDED)
+        a = ack(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        assert a is not None and a.result == M.MAV_RESULT_ACCEPTED, a
+        armed_ms = wait_for(c, "LOCAL_POSITION_NED", timeout=3).time_boot_ms
+        a = ack(c, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, 5.0)
+        assert a is not None and a.result == M.MAV_RESULT_ACCEPTED, a
+        highest, disarmed_ms = 0.0, None
+        deadline = time.monotonic() + 10
+        while disarmed_ms is None and time.monotonic() < deadline:
+            c.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b110111111000, 0, 0, 0,
+                                                     0, 0, 0, 0, 0, 0, 0, 0)
+            m = c.recv_match(type=["LOCAL_POSITION_NED", "HEARTBEAT"], blocking=True, timeout=0.02)
+            if m is not None and m.get_type() == "LOCAL_POSITION_NED":
+                highest, last_ms = max(highest, -m.z), m.time_boot_ms
+            elif m is not None and m.get_srcSystem() == 1 and not m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
+                disarmed_ms = last_ms
+        assert highest < 0.3, highest
+        assert disarmed_ms is not None
+        assert 2500 <= disarmed_ms - armed_ms <= 4500, disarmed_ms - armed_ms  # 3 s after arming, not after take-off
+    finally:
+        c.close()
+        sitl.stop()
+
+
 def test_gps_glitch_from_a_second_client_moves_the_estimate_not_the_truth(tmp_path):
     sitl = ApSitl(tmp_path / "sitl.log", "--boot-delay", "0", "--speed", "5")
     c = sitl.connect()

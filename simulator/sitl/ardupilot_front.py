@@ -6,8 +6,10 @@ and :class:`~simulator.sitl.handlers.Handlers`.
 - **Modes** are Copter numbers (``ardupilot_modes.py``), from DO_SET_MODE (p2) and SET_MODE
   (custom_mode); SET_MODE is answered with a COMMAND_ACK for command 11, as ArduPilot does.
 - **GUIDED** flies the last SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT / SET_ATTITUDE_TARGET it got
-  and holds it: no setpoint stream is needed. A target sent on the ground or during the takeoff is
-  kept and flown once the vehicle is up. Outside GUIDED setpoints are ignored.
+  and holds it: no setpoint stream is needed. A target sent on the ground is kept and flown once the
+  vehicle is up. A target sent during the takeoff ends it, as measured on ArduCopter SITL: before the
+  vehicle has left the ground it stays there (and disarms DISARM_DELAY s after arming), in the climb it
+  flies the target. Outside GUIDED setpoints are ignored.
 - **NAV_TAKEOFF** climbs to p7 m above home, only in GUIDED, armed and on the ground (else FAILED).
 - **Arming** is refused with FAILED, in RTL and LAND ("Mode not armable") and without a position
   estimate ("Arm: Need Position Estimate").
@@ -28,6 +30,8 @@ from simulator.sitl.handlers import BROADCAST, Handlers
 from simulator.sitl.mav_commands import ACCEPTED, FAILED, Commands
 from simulator.sitl.param_effects import set_autopilot_params
 from simulator.sitl.transport import SYSTEM_ID
+
+LIFTOFF_M = 0.3  # m above home: below this a cancelled take-off has not left the ground
 
 M = mavlink
 CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -134,6 +138,17 @@ class ArduPilotHandlers(Handlers):
             if streams.allowed(self.link, name):
                 streams.set_interval(self.link, name, interval, self.sim.time)
 
+    def _end_takeoff(self) -> None:
+        """A target during NAV_TAKEOFF ends it. Still on the ground, ArduCopter's position control does nothing
+        while landed: the vehicle stays down and its auto-disarm counts from the arming, as it never left."""
+        ap, est = self.sim.autopilot, self.sim.control_estimate
+        if est.pos[2] > ap.home[2] - LIFTOFF_M:
+            ap.set_mode(Mode.HOLD, est)
+            ap.landed = True
+            self.state.armed_ground_since = self.sim.time - (ap.time - ap.arm_time)
+        else:
+            ap.set_mode(Mode.OFFBOARD, est)
+
     def _setpoint(self, build) -> None:
         """GUIDED only: the target is kept and flown (held) from then on, once the vehicle is in the air."""
         if self.state.front_mode != modes.GUIDED:
@@ -141,5 +156,7 @@ class ArduPilotHandlers(Handlers):
             return
         super()._setpoint(build)
         ap = self.sim.autopilot
+        if ap.mode == Mode.TAKEOFF and ap.target is not None:
+            self._end_takeoff()
         if ap.target is not None and ap.armed and not ap.landed and ap.mode not in (Mode.OFFBOARD, Mode.TAKEOFF):
             ap.set_mode(Mode.OFFBOARD, self.sim.control_estimate)
