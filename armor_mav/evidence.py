@@ -99,15 +99,26 @@ def evidence_from_simulation(sim: Any) -> np.ndarray:
     )
 
 
-def flow_velocity_ned(flow_xy: tuple[float, float], euler: tuple[float, float, float], vz_ned: float) -> np.ndarray:
-    """Horizontal NED velocity (m/s) from the body-frame flow velocity, the attitude and the vertical velocity."""
+def _body_to_ned_rows(euler: tuple[float, float, float]) -> tuple[tuple[float, float, float], ...]:
+    """The three rows of the body->NED rotation of ZYX Euler angles (roll, pitch, yaw in rad)."""
     roll, pitch, yaw = euler
     cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
                               math.cos(yaw), math.sin(yaw))
-    # rows of body->NED (ZYX Euler)
-    r0 = (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr)
-    r1 = (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr)
-    r2 = (-sp, cp * sr, cp * cr)
+    return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+            (-sp, cp * sr, cp * cr))
+
+
+def horizontal_acceleration_ned(specific_force: tuple[float, float, float],
+                                euler: tuple[float, float, float]) -> np.ndarray:
+    """North, east acceleration (m/s^2) from the body-frame specific force (gravity has no horizontal part)."""
+    r0, r1, _ = _body_to_ned_rows(euler)
+    return np.array([sum(a * f for a, f in zip(r0, specific_force)), sum(a * f for a, f in zip(r1, specific_force))])
+
+
+def flow_velocity_ned(flow_xy: tuple[float, float], euler: tuple[float, float, float], vz_ned: float) -> np.ndarray:
+    """Horizontal NED velocity (m/s) from the body-frame flow velocity, the attitude and the vertical velocity."""
+    r0, r1, r2 = _body_to_ned_rows(euler)
     fx, fy = flow_xy
     bz = (vz_ned - r2[0] * fx - r2[1] * fy) / r2[2] if abs(r2[2]) > 0.1 else 0.0
     return np.array([r0[0] * fx + r0[1] * fy + r0[2] * bz, r1[0] * fx + r1[1] * fy + r1[2] * bz])
