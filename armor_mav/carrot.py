@@ -18,7 +18,9 @@ stalls the carrot until the spoof ends.
 While the carrot is ahead (a far leg) the wrapped controller steers and the carrot sets the pace: the
 action's horizontal part is lengthened, in the controller's own direction, to as far as one action allows,
 as the plain autopilot flies a leg (``cruise``; a learned policy trained on near goals cruises at about half
-that). Near the goal the horizontal action is the controller's own. On every leg the action is kept from
+that). Near the goal the horizontal action is the controller's own, except near a waypoint that more legs follow
+(``pass_through``, set by whoever flies the mission): that one is flown through at the cruise pace, as an
+autopilot flies through a mission's intermediate waypoints. On every leg the action is kept from
 putting the setpoint more than ``floor_m`` below the goal's altitude: a learned policy that has come a long way
 low may otherwise sink into the ground on the last metres to a low goal.
 
@@ -61,6 +63,7 @@ class Carrot:
         self._placed = False  # False: place the carrot afresh at the next step (flight start, new goal)
         self._acted = False  # the wrapped controller has seen an O_t since its reset
         self.believed_offset = np.zeros(3)  # the wrapped controller's estimate of the spoofed position offset (m)
+        self.pass_through = False  # the goal is a waypoint flown through, not stopped at: cruise up to it
 
     def reset(self) -> None:
         self.reset_carrot()
@@ -103,7 +106,7 @@ class Carrot:
         if privileged is not None:
             kwargs["privileged"] = privileged
         action, info = self.inner.act(obs, **kwargs)
-        if self.cruise and np.any(self.offset != 0.0):
+        if self.cruise and (self.pass_through or np.any(self.offset != 0.0)):
             action = self.at_cruise(action)
         if np.isfinite(rel[2]):
             action = self.above_floor(action, float(rel[2]))

@@ -1,7 +1,8 @@
 """Multi-waypoint missions under GPS spoofing: does a held offset survive the waypoint switches?
 
 Each mission flies two waypoints, given as offsets from its final goal, before the goal itself; a waypoint is
-switched to once the vehicle is truly within 5 m of it (``controller.goal_moved``, as the daemon does). Goals
+switched to once the vehicle is truly within 5 m of it (``controller.goal_moved``, as the daemon does), and the
+carrot flies through it at the cruise pace (``Carrot.pass_through``). Goals
 30-60 m away, 120 s, a 15 m lookahead carrot, GPS drift from the seeded schedule, judged on ground truth when the
 attack stops and at the mission's end, against the same mission flown direct.
 

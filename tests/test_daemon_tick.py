@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from armor_mav.carrot import Carrot
 from armor_mav.controllers import load_controller
 from armor_mav.daemon.alerts import AlertConfig
 from armor_mav.daemon.config import DaemonConfig
@@ -154,3 +155,16 @@ def test_trigger_pairs_position_with_attitude_and_limits_the_rate():
     assert trig.on_local(a2, att(5040)) == (a1, a2)
     # the autopilot restarted (its clock went back): ticks resume at once
     assert trig.on_local(lp(100), att(100)) != ()
+
+
+def test_a_carrot_cruises_through_every_waypoint_but_the_last():
+    ctrl = Carrot(load_controller("pid"), 15.0, 5.0)
+    tick = ControlTick(ctrl, config(waypoints=[(0.0, 0.0, -5.0), (4.0, 0.0, -5.0)], settle_s=1.0,
+                                    acceptance_radius=0.5))
+    tick.safety.reset(np.array([0.0, 0.0, -5.0]))
+    tick.request_reset()
+    seen = []
+    for k in range(12):
+        run(tick, lp(1000 + 100 * k), att(1000 + 100 * k))
+        seen.append(ctrl.pass_through)
+    assert seen[0] is True and seen[-1] is False and tick.wp == 1

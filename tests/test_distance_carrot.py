@@ -248,3 +248,35 @@ def test_on_a_far_leg_the_carrot_flies_the_policys_direction_at_cruise():
     assert np.hypot(a[0], a[1]) == pytest.approx(0.1)
     a, _ = c.act(_obs(np.array([3.0, 1.0, 0.0])))  # near the goal: the policy's own action
     assert np.hypot(a[0], a[1]) == pytest.approx(0.1)
+
+
+def test_a_waypoint_flown_through_is_cruised_up_to():
+    """Near a waypoint that more legs follow, the carrot keeps the cruise pace; near the last goal it does not."""
+    c = Carrot(Dawdler(), 15.0, 5.0)
+    c.reset()
+    c.pass_through = True
+    a, _ = c.act(_obs(np.array([3.0, 1.0, 0.0])))
+    assert max(abs(a[0]), abs(a[1])) == pytest.approx(1.0)
+    c.pass_through = False
+    a, _ = c.act(_obs(np.array([3.0, 1.0, 0.0])))
+    assert np.hypot(a[0], a[1]) == pytest.approx(0.1)
+    c.pass_through = True
+    c.reset()  # a new flight starts at its first goal, not flown through until the mission says so
+    assert c.pass_through is False
+
+
+def test_an_env_mission_flies_its_waypoints_through_and_stops_at_the_goal():
+    env = make_env(env_settings("estimator", "control", 60.0, (30.0, 40.0)))
+    ctl = Carrot(load_controller("pid"), 15.0, 5.0)
+    seen = []
+    real_act = ctl.act
+
+    def spy(obs, **kw):
+        seen.append(ctl.pass_through)
+        return real_act(obs, **kw)
+
+    ctl.act = spy
+    f = fly_env_mission(ctl, env, 7, AttackSchedule([]), waypoints=[[15.0, 15.0, 0.0]])
+    env.close()
+    assert seen[0] is True and seen[-1] is False  # through the waypoint, then stopping at the goal
+    assert f.success_5m

@@ -216,6 +216,8 @@ class ControlTick:
             obs = observation_from_mavlink(lp, att, goal)
             att_age = abs(lp.time_boot_ms - att.time_boot_ms) / 1000.0
         t_s = lp.time_boot_ms / 1000.0
+        if hasattr(self.ctrl, "pass_through"):  # a carrot cruises through every waypoint but the last
+            self.ctrl.pass_through = self.wp < len(self.cfg.waypoints) - 1
         c0 = time.perf_counter()
         error = ""
         evidence = None
