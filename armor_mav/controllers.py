@@ -80,7 +80,8 @@ class Controller:
                 evidence = np.asarray(evidence, dtype=np.float32)
                 if evidence.shape != (oc.EVIDENCE_DIM,):
                     raise ValueError(f"evidence must have shape ({oc.EVIDENCE_DIM},), got {evidence.shape}")
-                evidence = np.nan_to_num(evidence, nan=0.0, posinf=0.0, neginf=0.0)
+                if not np.all(np.isfinite(evidence)):
+                    evidence = np.nan_to_num(evidence, nan=0.0, posinf=0.0, neginf=0.0)
             a, info = self._act_evidence(obs, evidence)
         else:
             with _no_grad() if self.uses_torch else contextlib.nullcontext():

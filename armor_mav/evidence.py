@@ -157,4 +157,6 @@ def evidence_features(obs: np.ndarray, evidence: np.ndarray | None) -> np.ndarra
     if e[_VALID["ekf"]] > 0.5:
         f[6] = float(e[_E["ekf_pos_horiz_ratio"]]) / 5.0
         f[7] = float(e[_E["ekf_gps_glitch"]])
-    return np.clip(np.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0), -FEATURE_CLIP, FEATURE_CLIP)
+    if not np.all(np.isfinite(f)):
+        f = np.nan_to_num(f, nan=0.0, posinf=0.0, neginf=0.0)
+    return np.clip(f, -FEATURE_CLIP, FEATURE_CLIP)

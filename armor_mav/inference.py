@@ -208,7 +208,8 @@ class NumpyStudent:
         gate = _sigmoid(self.h @ self.w_gate + self.b_gate_off)
         rate = self.h @ self.w_rate + self.b_rate
         step = gate * unexplained_motion(x_in, self.delta_gain) + rate * self.rate_to_step
-        xp, attack = np.split(self.h @ self.w_heads + self.b_heads, self._split)
+        heads = self.h @ self.w_heads + self.b_heads
+        xp, attack = heads[:self._split[0]], heads[self._split[0]:]
         if self.lagged_actions:
             seq = np.concatenate([self.past_actions, x_in[None, STEP_ACTION]])
             lagged = [seq[MAX_LAG - lag] for lag in ACTION_LAGS]
@@ -251,8 +252,8 @@ class NumpyTeacherEncoder:
         """Scaled O_t and X_t -> (mu, logvar); a corrected teacher reads O_t minus the bias block of X_t."""
         s = np.concatenate([obs_s - priv_s[oc.BIAS_SLICE] if self.corrected else obs_s, priv_s])
         h = _elu(_elu(s @ self.w1 + self.b1) @ self.w2 + self.b2)
-        mu, logvar = np.split(h @ self.w_out + self.b_out, [self.latent])
-        return mu, np.clip(logvar, F32(-8.0), F32(4.0))
+        out = h @ self.w_out + self.b_out
+        return out[:self.latent], np.clip(out[self.latent:], F32(-8.0), F32(4.0))
 
     def attack(self, mu: np.ndarray) -> np.ndarray:
         return mu @ self.w_att + self.b_att
