@@ -16,7 +16,9 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   anchor ``b`` follows ``p_estimate - p_flow`` slowly (time constant ``anchor_s``) while nothing is
   suspected, absorbing the dead-reckoning drift. When the detector fires, the anchor is frozen at its
   value from the last instant the CUSUM was zero (the change-time estimate), so the offset
-  ``p_estimate - p_flow - b`` is the whole spoof since the change. The alarm clears once the CUSUM is
+  ``p_estimate - p_flow - b`` is the whole spoof since the change. While the alarm holds, a low-passed residual
+  below the CUSUM's slack is taken for the flow's own error (its bias wanders at hover) and leaves the offset as
+  it is: only a residual the detector would count moves it. The alarm clears once the CUSUM is
   below half its threshold and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
 * Estimator reset: when the alarm holds and the estimate jumps in one step (a position change its velocity
   does not explain, larger than ``reset_m``) so that the offset shrinks to less than ``reset_fraction`` of what
@@ -47,7 +49,7 @@ _FLOW_OK = oc.EVIDENCE_VALID["flow"]
 class SpoofDetectorConfig:
     dt: float = 1.0 / oc.CONTROL_HZ  # s per step
     residual_lowpass_s: float = 0.3  # time constant of the velocity residual's low-pass
-    cusum_slack: float = 0.2  # m/s of residual the CUSUM ignores (noise, estimator lag)
+    cusum_slack: float = 0.2  # m/s of residual the CUSUM ignores (noise, estimator lag), and the held offset too
     cusum_threshold: float = 0.3  # m of integrated excess residual that raises the alarm
     cusum_max: float = 0.6  # the CUSUM is clamped here, so it falls back to zero soon after the residual does
     jump_m: float = 2.5  # position residual that raises the alarm at once (above the GPS wander)...
@@ -112,6 +114,8 @@ class SpoofDetector:
         self.prev_pos = pos.copy()
         if self.p_flow is None:
             self.p_flow = pos.copy()
+        elif self.alarm and float(np.hypot(*self.residual)) < c.cusum_slack:
+            self.p_flow = self.p_flow + vel[:2] * c.dt  # a residual the detector calls noise: the offset stays
         else:
             self.p_flow = self.p_flow + v_flow * c.dt
         d = pos - self.p_flow

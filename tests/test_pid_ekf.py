@@ -200,3 +200,21 @@ def test_attack_detector_reads_pid_ekf_info():
     for k in range(60):
         alerts += det.update(k / 30.0, plain_info({"attack_probs": probs})["attack_probs"])
     assert [a.kind for a in alerts] == ["gps"]
+
+
+def test_a_small_flow_error_while_the_offset_is_held_leaves_it_as_it_is():
+    """The flow's bias wanders at hover: a residual the CUSUM calls noise (0.1 m/s along the spoof, 15 s) does not
+    dead-reckon the held offset away."""
+    rate = np.array([0.6, -0.8])
+    spoof = _drift_then((0.0, 0.0), held_until=40.0)
+
+    def flow_error(t):
+        if t < 15.0:
+            return 0.0, 0.0
+        yaw = 0.3
+        n, e = 0.1 * rate
+        return math.cos(yaw) * n + math.sin(yaw) * e, -math.sin(yaw) * n + math.cos(yaw) * e
+
+    trace = _flight(spoof, seconds=30.0, flow_error=flow_error)
+    held = next((off, alarm) for t, off, alarm in trace if t >= 29.9)
+    assert held[1] and np.linalg.norm(held[0] - rate * 8.0) < 0.5
