@@ -99,6 +99,22 @@ def _drift_then(after, held_until=20.0):
     return spoof
 
 
+SPOOF_DIRECTION = np.array([0.6, -0.8])  # _drift_then's drift, 1 m/s
+
+
+def _flow_error_along_the_spoof(speed: float, from_t: float):
+    """A flow error of ``speed`` m/s along the spoof's direction from ``from_t`` s, in the body frame of yaw 0.3."""
+    yaw = 0.3
+
+    def flow_error(t):
+        if t < from_t:
+            return 0.0, 0.0
+        n, e = speed * SPOOF_DIRECTION
+        return math.cos(yaw) * n + math.sin(yaw) * e, -math.sin(yaw) * n + math.cos(yaw) * e
+
+    return flow_error
+
+
 def test_the_estimate_snapping_back_releases_the_offset_at_once():
     """The estimator going back to the true fix after the spoof (one step, most of the offset undone) clears the
     alarm in that step: a held offset would fly the vehicle away from the goal after the attack."""
@@ -111,17 +127,8 @@ def test_the_estimate_snapping_back_releases_the_offset_at_once():
 def test_the_estimate_snapping_back_releases_even_a_decayed_offset():
     """The flow's bias wanders while the offset is held, so the held offset decays to under half the spoof; the
     estimator's snap back (against the alarm's largest offset, and most of it) still releases the alarm."""
-    rate = np.array([0.6, -0.8])
     spoof = _drift_then((0.0, 0.0), held_until=30.0)
-
-    def flow_error(t):  # 0.3 m/s along the spoof from t = 13 s (in the body frame of yaw 0.3)
-        if t < 13.0:
-            return 0.0, 0.0
-        yaw = 0.3
-        n, e = 0.3 * rate
-        return math.cos(yaw) * n + math.sin(yaw) * e, -math.sin(yaw) * n + math.cos(yaw) * e
-
-    trace = _flight(spoof, seconds=32.0, flow_error=flow_error)
+    trace = _flight(spoof, seconds=32.0, flow_error=_flow_error_along_the_spoof(0.3, 13.0))
     held = next((off, alarm) for t, off, alarm in trace if t >= 29.9)
     assert held[1] and np.linalg.norm(held[0]) < 0.5 * 8.0  # still alarmed, the held offset has decayed
     after = [(off, alarm) for t, off, alarm in trace if t >= 30.0 + 1.5 * DT]  # the 2 s after the snap back
@@ -205,16 +212,7 @@ def test_attack_detector_reads_pid_ekf_info():
 def test_a_small_flow_error_while_the_offset_is_held_leaves_it_as_it_is():
     """The flow's bias wanders at hover: a residual the CUSUM calls noise (0.1 m/s along the spoof, 15 s) does not
     dead-reckon the held offset away."""
-    rate = np.array([0.6, -0.8])
     spoof = _drift_then((0.0, 0.0), held_until=40.0)
-
-    def flow_error(t):
-        if t < 15.0:
-            return 0.0, 0.0
-        yaw = 0.3
-        n, e = 0.1 * rate
-        return math.cos(yaw) * n + math.sin(yaw) * e, -math.sin(yaw) * n + math.cos(yaw) * e
-
-    trace = _flight(spoof, seconds=30.0, flow_error=flow_error)
+    trace = _flight(spoof, seconds=30.0, flow_error=_flow_error_along_the_spoof(0.1, 15.0))
     held = next((off, alarm) for t, off, alarm in trace if t >= 29.9)
-    assert held[1] and np.linalg.norm(held[0] - rate * 8.0) < 0.5
+    assert held[1] and np.linalg.norm(held[0] - SPOOF_DIRECTION * 8.0) < 0.5
