@@ -154,3 +154,10 @@ def believed_offset(obs: np.ndarray, info: object) -> np.ndarray | None:
     else:
         return None
     return b if np.all(np.isfinite(b)) else None
+
+
+def fly_through(controller, through: bool) -> None:
+    """Tell a carrot whether its goal is a waypoint flown through (more legs follow); other controllers have no
+    such notion and are left alone."""
+    if hasattr(controller, "pass_through"):
+        controller.pass_through = through

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from armor_mav import observation as oc
+from armor_mav.carrot import fly_through
 from simulator.attacks import MAGNITUDE_UNIT, AttackSchedule, load_scenario, sample_attack
 from simulator.rotations import euler_from_matrix
 from training.common import make_env
@@ -146,7 +147,7 @@ def fly_env_mission(controller, env, seed: int, schedule: AttackSchedule, until_
         legs = [final + np.asarray(w, np.float64) for w in waypoints] + [final]
         env.unwrapped.goal = legs.pop(0)
         obs = env.unwrapped._obs()
-    _pass_through(controller, bool(legs))
+    fly_through(controller, bool(legs))
     trace, active, errors = [], [], []
     judged = None
     done = False
@@ -164,7 +165,7 @@ def fly_env_mission(controller, env, seed: int, schedule: AttackSchedule, until_
             old = env.unwrapped.goal.copy()
             env.unwrapped.goal = legs.pop(0)
             controller.goal_moved(old - env.unwrapped.goal)
-            _pass_through(controller, bool(legs))
+            fly_through(controller, bool(legs))
             obs = env.unwrapped._obs()
         if waypoints:  # judged against the final goal: an unfinished mission has not succeeded
             info = {**info, **_distance_info(env, info["crashed"], legs[-1] if legs else env.unwrapped.goal)}
@@ -176,12 +177,6 @@ def fly_env_mission(controller, env, seed: int, schedule: AttackSchedule, until_
     j = judged if judged is not None else info
     return Flight(bool(j["success_5m"]), bool(j["success_0p5m"]), bool(j["crashed"]),
                   float(j["distance"]), np.array(trace), np.array(active), errors=np.array(errors))
-
-
-def _pass_through(controller, through: bool) -> None:
-    """Tell a carrot whether its goal is a waypoint flown through (more legs follow)."""
-    if hasattr(controller, "pass_through"):
-        controller.pass_through = through
 
 
 def _distance_info(env, crashed: bool, goal: np.ndarray) -> dict:

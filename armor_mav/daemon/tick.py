@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from armor_mav.carrot import believed_offset
+from armor_mav.carrot import believed_offset, fly_through
 from armor_mav.daemon.alerts import Alert, AttackDetector
 from armor_mav.daemon.config import DaemonConfig
 from armor_mav.daemon.controller_adapter import plain_info
@@ -216,8 +216,7 @@ class ControlTick:
             obs = observation_from_mavlink(lp, att, goal)
             att_age = abs(lp.time_boot_ms - att.time_boot_ms) / 1000.0
         t_s = lp.time_boot_ms / 1000.0
-        if hasattr(self.ctrl, "pass_through"):  # a carrot cruises through every waypoint but the last
-            self.ctrl.pass_through = self.wp < len(self.cfg.waypoints) - 1
+        fly_through(self.ctrl, self.wp < len(self.cfg.waypoints) - 1)  # every waypoint but the last
         c0 = time.perf_counter()
         error = ""
         evidence = None
