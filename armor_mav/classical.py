@@ -9,9 +9,12 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   position residual against a fast anchor (time constant ``jump_s``), for offsets that arrive at once, and a
   ramp test against a slower one (``ramp_s``, ``ramp_m``), for a fix that drags the position but not the
   velocity (a stair of small steps, an autopilot's GPS-glitch parameter ramped by an attack tool).
-* Flow bias: while nothing is suspected, a slow low-pass of ``v_estimate - v_flow`` (time constant
-  ``flow_bias_s``) learns the flow's own bias and scale error at the current speed; it is added back to
-  the flow before anything else reads it, and frozen while the alarm holds.
+* Flow calibration (:mod:`armor_mav.flow_calibration`): while the alarm does not hold and the residual is within
+  the slack, a per-axis scale and bias of the flow are learnt against the estimate's body velocity; the flow is
+  corrected with them before anything else reads it. What the calibration does not yet know widens the slack
+  (in quadrature, ``scale_sigmas`` of its standard deviation), so the flow's scale error at the first cruise of a
+  flight is learnt, not taken for a spoof. When the alarm rises, the calibration goes back to what it was at
+  the change time (the spoof's onset is not the flow's error).
 * Offset filter: a complementary filter. The flow is dead-reckoned into a position ``p_flow``; the
   anchor ``b`` follows ``p_estimate - p_flow`` slowly (time constant ``anchor_s``) while nothing is
   suspected, absorbing the dead-reckoning drift. When the detector fires, the anchor is frozen at its
@@ -34,12 +37,14 @@ and holds whatever offset it had.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from armor_mav import observation as oc
-from armor_mav.evidence import flow_velocity_ned
+from armor_mav.evidence import body_velocity, flow_velocity_ned
+from armor_mav.flow_calibration import FlowCalibration, FlowCalibrationConfig
 
 _FLOW_VX, _FLOW_VY = oc.evidence_index("flow_vx"), oc.evidence_index("flow_vy")
 _FLOW_OK = oc.EVIDENCE_VALID["flow"]
@@ -57,7 +62,8 @@ class SpoofDetectorConfig:
     ramp_m: float = 4.0  # position residual that raises the alarm against a slower anchor...
     ramp_s: float = 8.0  # ...with this time constant: a fix that drags only the position, not the velocity
     anchor_s: float = 20.0  # time constant of the anchor while nothing is suspected
-    flow_bias_s: float = 20.0  # time constant of the flow-bias estimate while nothing is suspected
+    flow_bias_s: float = 20.0  # time constant of the flow calibration's bias once settled
+    scale_sigmas: float = 2.0  # the slack adds (in quadrature) this many of the flow calibration's standard deviations
     reset_m: float = 2.5  # a one-step estimate jump at least this large, while the alarm holds...
     reset_fraction: float = 0.5  # ...that leaves less than this fraction of the offset: the estimator reset;
     reset_cos: float = 0.7  # or one at least that fraction of the alarm's largest offset, and against it
@@ -77,7 +83,9 @@ class SpoofDetector:
         self.anchor = np.zeros(2)
         self.fast_anchor: np.ndarray | None = None
         self.ramp_anchor: np.ndarray | None = None
-        self.flow_bias = np.zeros(2)
+        self.flow_cal = FlowCalibration(FlowCalibrationConfig(dt=self.cfg.dt, bias_s=self.cfg.flow_bias_s))
+        self.cal_at_zero = self.flow_cal.state()
+        self.slack = self.cfg.cusum_slack
         self.prev_pos: np.ndarray | None = None
         self.anchor_at_zero = np.zeros(2)
         self.residual = np.zeros(2)
@@ -103,10 +111,11 @@ class SpoofDetector:
         flow_ok = evidence is not None and evidence[_FLOW_OK] > 0.5
         if flow_ok:
             euler = tuple(float(x) for x in obs[oc.OBS_ATT])
-            v_flow = flow_velocity_ned((float(evidence[_FLOW_VX]), float(evidence[_FLOW_VY])), euler, float(vel[2]))
-            if not self.alarm:
-                self.flow_bias = self.flow_bias + (c.dt / c.flow_bias_s) * ((vel[:2] - v_flow) - self.flow_bias)
-            v_flow = v_flow + self.flow_bias
+            flow = (float(evidence[_FLOW_VX]), float(evidence[_FLOW_VY]))
+            if not self.alarm and float(np.hypot(*self.residual)) < self.slack:  # a flow that agrees, as far as known
+                self.flow_cal.update(flow, body_velocity((float(vel[0]), float(vel[1]), float(vel[2])), euler))
+            v_flow = flow_velocity_ned(self.flow_cal.correct(flow), euler, float(vel[2]))
+            self.slack = math.hypot(c.cusum_slack, c.scale_sigmas * self.flow_cal.velocity_std(flow))
         else:
             v_flow = vel[:2]
         jump_ned = np.zeros(2) if self.prev_pos is None else pos - self.prev_pos - vel[:2] * c.dt
@@ -114,7 +123,7 @@ class SpoofDetector:
         self.prev_pos = pos.copy()
         if self.p_flow is None:
             self.p_flow = pos.copy()
-        elif self.alarm and float(np.hypot(*self.residual)) < c.cusum_slack:
+        elif self.alarm and float(np.hypot(*self.residual)) < self.slack:
             self.p_flow = self.p_flow + vel[:2] * c.dt  # a residual the detector calls noise: the offset stays
         else:
             self.p_flow = self.p_flow + v_flow * c.dt
@@ -123,18 +132,20 @@ class SpoofDetector:
             self.fast_anchor, self.ramp_anchor = d.copy(), d.copy()
         a = c.dt / (c.residual_lowpass_s + c.dt)
         self.residual = self.residual + a * ((vel[:2] - v_flow) - self.residual)
-        self.cusum = min(c.cusum_max, max(0.0, self.cusum + (float(np.hypot(*self.residual)) - c.cusum_slack) * c.dt))
+        self.cusum = min(c.cusum_max, max(0.0, self.cusum + (float(np.hypot(*self.residual)) - self.slack) * c.dt))
         if not self.alarm:
             self.anchor = self.anchor + (c.dt / c.anchor_s) * (d - self.anchor)
             ramp = float(np.hypot(*(d - self.ramp_anchor)))
             if self.cusum == 0.0 and ramp < 0.25 * c.ramp_m:
                 self.anchor_at_zero = self.anchor.copy()
+                self.cal_at_zero = self.flow_cal.state()
             self.fast_anchor = self.fast_anchor + (c.dt / c.jump_s) * (d - self.fast_anchor)
             self.ramp_anchor = self.ramp_anchor + (c.dt / c.ramp_s) * (d - self.ramp_anchor)
             if flow_ok and (self.cusum > c.cusum_threshold or float(np.hypot(*(d - self.fast_anchor))) > c.jump_m
                             or ramp > c.ramp_m):
                 self.alarm, self.calm_s, self.peak = True, 0.0, np.zeros(2)
                 self.anchor = self.anchor_at_zero.copy()
+                self.flow_cal.restore(self.cal_at_zero)  # what it learnt since the change was the spoof
         if self.alarm:
             before, self.offset = self.offset, d - self.anchor
             if np.hypot(*before) > np.hypot(*self.peak):

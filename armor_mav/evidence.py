@@ -124,6 +124,13 @@ def flow_velocity_ned(flow_xy: tuple[float, float], euler: tuple[float, float, f
     return np.array([r0[0] * fx + r0[1] * fy + r0[2] * bz, r1[0] * fx + r1[1] * fy + r1[2] * bz])
 
 
+def body_velocity(vel_ned: tuple[float, float, float], euler: tuple[float, float, float]) -> tuple[float, float]:
+    """Body-frame horizontal (x, y) velocity (m/s) of an NED velocity: what a flow sensor would see."""
+    r0, r1, r2 = _body_to_ned_rows(euler)
+    vn, ve, vd = vel_ned
+    return (r0[0] * vn + r1[0] * ve + r2[0] * vd, r0[1] * vn + r1[1] * ve + r2[1] * vd)
+
+
 # What a student reads of E_t beside O_t: the residuals between the estimate and what the sensors a GPS
 # spoofer does not control say (each 0 when its source is not valid), in units of about one typical value.
 EVIDENCE_FEATURES = ("flow_res_n", "flow_res_e", "flow_valid", "gps_vel_res_n", "gps_vel_res_e", "mag_res",

@@ -64,6 +64,27 @@ def test_no_alarm_and_zero_offset_without_spoofing():
         assert all(np.all(off == 0.0) for _, off, _ in trace)
 
 
+def _scale_error(vel, error: float):
+    """A flow that reads ``error`` (a fraction) more than the body velocity of NED ``vel`` at yaw 0.3."""
+    yaw = 0.3
+    c, s = math.cos(yaw), math.sin(yaw)
+    body = (c * vel[0] + s * vel[1], -s * vel[0] + c * vel[1])
+    return lambda t: (error * body[0], error * body[1])
+
+
+def test_a_flow_scale_error_at_cruise_speed_is_learnt_not_alarmed():
+    """8 % of scale error at 4.2 m/s: 0.34 m/s of residual from the first step, learnt as the flow's scale while its
+    uncertainty widens the slack, so no alarm; a drift afterwards is still caught within a second and a half."""
+    vel = (3.0, -3.0)
+    clean = _flight(lambda t: (np.zeros(2), np.zeros(2)), vel=vel, flow_error=_scale_error(vel, -0.08))
+    assert not any(alarm for _, _, alarm in clean)
+    rate = np.array([0.6, -0.8])
+    spoofed = _flight(lambda t: (rate * max(0.0, t - 15.0), rate * (t >= 15.0)), vel=vel,
+                      flow_error=_scale_error(vel, -0.08))
+    first = next(t for t, _, alarm in spoofed if alarm)
+    assert 15.0 < first < 16.5
+
+
 def test_a_drift_is_detected_and_its_offset_recovered_then_released():
     rate = np.array([0.6, -0.8])  # 1 m/s from t = 5 s, for 8 s; held until t = 20 s, then gone
 
@@ -181,22 +202,24 @@ def test_daemon_tick_passes_evidence_and_raises_the_gps_alert(rate):
     ctrl = load_controller("pid-ekf")
     seen = []
 
+    clean = int(2 * rate)  # 2 s of flow that agrees, then the flow says 0.5 m/s north: half of it is spoof
+
     def evidence(t_s):
         seen.append(t_s)
-        return _evidence((0.5, 0.0))  # the flow says: 0.5 m/s north
+        return _evidence((1.0 if len(seen) <= clean else 0.5, 0.0))
 
     tick = ControlTick(ctrl, config(waypoints=[(10.0, 0.0, -5.0)], rate_hz=rate), evidence=evidence)
     tick.request_reset()
     texts = []
-    n = int(4 * rate)
-    for k in range(n):  # for 4 s the estimate moves at 1 m/s north: half of it is spoof
+    n = clean + int(4 * rate)
+    for k in range(n):  # the estimate moves at 1 m/s north throughout
         t_ms = 1000 + int(k * 1000 / rate)
         d = tick.decide(lp(t_ms, x=k / rate, vx=1.0), att(t_ms, yaw=0.0))
         out = tick.conclude(d, 100.0)
         texts += [t for t, _ in out.texts]
     assert len(seen) == n and out.record.info["evidence"] == d.evidence.tolist()
     assert any("GPS spoofing suspected" in t for t in texts), texts
-    assert abs(out.record.info["offset"][0] - 0.5 * (n - 1) / rate) < 0.3  # integrated over the real step
+    assert abs(out.record.info["offset"][0] - 0.5 * (n - clean) / rate) < 0.3  # integrated over the real step
 
 
 def test_attack_detector_reads_pid_ekf_info():
