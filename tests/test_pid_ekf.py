@@ -156,6 +156,27 @@ def test_the_estimate_snapping_back_releases_even_a_decayed_offset():
     assert all(not alarm and np.all(off == 0.0) for off, alarm in after)
 
 
+def _pulled_back(tau_s: float, held_until=20.0):
+    """_drift_then's 8 m of spoof, then from ``held_until`` an offset that goes back to zero with time constant
+    ``tau_s``, the estimate's velocity with it."""
+    drift = _drift_then((0.0, 0.0), held_until=held_until)
+
+    def spoof(t):
+        if t < held_until:
+            return drift(t)
+        off = SPOOF_DIRECTION * 8.0 * math.exp(-(t - held_until) / tau_s)
+        return off, -off / tau_s
+
+    return spoof
+
+
+def test_an_offset_walked_back_slowly_is_still_followed():
+    """A spoof walked back over many seconds is no estimator reset: the alarm holds and the offset follows it."""
+    trace = _flight(_pulled_back(12.0), seconds=30.0)
+    t_end, off, alarm = trace[-1]
+    assert alarm and np.linalg.norm(off - SPOOF_DIRECTION * 8.0 * math.exp(-(t_end - 20.0) / 12.0)) < 1.0
+
+
 def test_a_spoofed_step_further_away_keeps_the_alarm_and_follows():
     """A one-step jump that makes the offset larger (a spoofer's stair step) is no reset: the offset follows it."""
     trace = _flight(_drift_then((9.6, -12.8)), seconds=24.0)
