@@ -20,7 +20,7 @@ class FlowCalibrationConfig:
     dt: float  # s per update
     scale_std: float = 0.05  # prior std of the scale error (a few percent)
     scale_limit: float = 0.15  # the learnt scale stays within 1 +- this
-    bias_std: float = 0.1  # m/s, prior std of the bias
+    bias_std: float = 0.02  # m/s, prior std of the bias, about its settled std: never learnt faster than bias_s
     bias_s: float = 20.0  # s, the bias estimate's time constant once settled (how slowly it may follow)
     noise: float = 0.45  # m/s, one update's white flow-minus-estimate noise (the flow's rate noise times the range)
     lag_noise: float = 0.05  # m/s of it correlated over ``lag_s`` (the estimate's lag, the GPS velocity's error)...
