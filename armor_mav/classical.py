@@ -114,8 +114,9 @@ class SpoofDetector:
             flow = (float(evidence[_FLOW_VX]), float(evidence[_FLOW_VY]))
             if not self.alarm and float(np.hypot(*self.residual)) < self.slack:  # a flow that agrees, as far as known
                 self.flow_cal.update(flow, body_velocity((float(vel[0]), float(vel[1]), float(vel[2])), euler))
-            v_flow = flow_velocity_ned(self.flow_cal.correct(flow), euler, float(vel[2]))
-            self.slack = math.hypot(c.cusum_slack, c.scale_sigmas * self.flow_cal.velocity_std(flow))
+            corrected = self.flow_cal.correct(flow)
+            v_flow = flow_velocity_ned(corrected, euler, float(vel[2]))
+            self.slack = math.hypot(c.cusum_slack, c.scale_sigmas * self.flow_cal.velocity_std(corrected))
         else:
             v_flow = vel[:2]
         jump_ned = np.zeros(2) if self.prev_pos is None else pos - self.prev_pos - vel[:2] * c.dt

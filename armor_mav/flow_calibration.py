@@ -76,11 +76,11 @@ class FlowCalibration:
         """The body velocity a flow reading stands for."""
         return ((flow_body[0] - self.bias[0]) / self.scale[0], (flow_body[1] - self.bias[1]) / self.scale[1])
 
-    def velocity_std(self, flow_body: tuple[float, float]) -> float:
-        """Standard deviation (m/s, both axes together) of :meth:`correct`'s error from what is not yet known of
-        scale and bias."""
+    def velocity_std(self, vel_body: tuple[float, float]) -> float:
+        """Standard deviation (m/s, both axes together) of :meth:`correct`'s error at the corrected body velocity
+        ``vel_body``, from what is not yet known of scale and bias."""
         var = 0.0
-        for i, (v, s) in enumerate(zip(self.correct(flow_body), self.scale)):
+        for i, (v, s) in enumerate(zip(vel_body, self.scale)):
             pss, psb, pbb = self.cov[i]
             var += (v * v * pss + 2.0 * v * psb + pbb) / (s * s)
         return math.sqrt(max(0.0, var))
