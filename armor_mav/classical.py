@@ -31,6 +31,15 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   largest offset of the alarm, at least ``reset_fraction`` of it, is the same reset: the flow's dead
   reckoning may meanwhile have let the held offset decay (a wandering flow bias at height).
 
+* The fix going back: while the alarm holds, a GPS fix that moves, in one update, unlike the estimate (a step the
+  estimate's own motion does not explain, at least ``fix_jump_m``) against the held offset and by at least
+  ``reset_fraction`` of it, is the receiver back on the true signal: the spoof has stopped. The alarm clears and
+  the filter returns: until the estimate has caught up with the fix (within ``return_done_m``, or after
+  ``return_max_s``), the offset is the estimate minus the fix (:class:`FixInnovation`, less what it was before the
+  jump: the estimator's lag and any difference of frames), then the filter starts afresh. The estimator's glide
+  back to the fix is therefore neither held as an offset nor read as a new spoof. This needs E_t's GPS block; the
+  estimate-jump rule above is what is left without it.
+
 Without a valid flow block the filter dead-reckons on the estimate's own velocity: it detects nothing
 and holds whatever offset it had.
 """
@@ -48,6 +57,8 @@ from armor_mav.flow_calibration import FlowCalibration, FlowCalibrationConfig
 
 _FLOW_VX, _FLOW_VY = oc.evidence_index("flow_vx"), oc.evidence_index("flow_vy")
 _FLOW_OK = oc.EVIDENCE_VALID["flow"]
+_GPS_N, _GPS_E = oc.evidence_index("gps_n"), oc.evidence_index("gps_e")
+_GPS_OK = oc.EVIDENCE_VALID["gps"]
 
 
 @dataclass(frozen=True)
@@ -69,6 +80,52 @@ class SpoofDetectorConfig:
     reset_cos: float = 0.7  # or one at least that fraction of the alarm's largest offset, and against it
     clear_m: float = 1.5  # the alarm clears once the offset stays under this (about the GPS wander)...
     clear_s: float = 3.0  # ...for this long, with the CUSUM at zero
+    fix_jump_m: float = 1.0  # a GPS fix step the estimate does not follow, at least this large, against the offset...
+    fix_lag_s: float = 1.0  # ...measured from the estimate-minus-fix innovation, low-passed with this time constant
+    return_done_m: float = 0.5  # the return ends once the estimate is this close to the fix...
+    return_max_s: float = 15.0  # ...or after this long (an estimator that rejects the fix resets after a few s)
+
+
+class FixInnovation:
+    """The estimate minus the GPS fix, horizontal, at each new fix (a fix whose values changed).
+
+    ``pos`` may be in any frame that differs from the fix's by a constant (O_t's goal-relative frame): only
+    differences are used. :meth:`update` returns the step of the innovation since the previous fix, the fix's
+    motion that the estimate did not share (None when there is no new fix)."""
+
+    def __init__(self, lag_s: float) -> None:
+        self.lag_s = lag_s
+        self.fix: np.ndarray | None = None
+        self.innovation: np.ndarray | None = None  # pos - fix at the last new fix
+        self.reference: np.ndarray | None = None  # the innovation low-passed over lag_s (fix updates)
+        self.t_fix = 0.0
+
+    def shift(self, shift: np.ndarray) -> None:
+        """``pos``'s frame moved by ``shift``."""
+        if self.innovation is not None:
+            self.innovation = self.innovation + shift
+            self.reference = self.reference + shift
+
+    def update(self, pos: np.ndarray, evidence: np.ndarray | None, t: float, learn: bool = True) -> np.ndarray | None:
+        """Take in one step; ``learn`` False keeps the reference where it is."""
+        if evidence is None or evidence[_GPS_OK] <= 0.5:
+            return None
+        fix = np.array([float(evidence[_GPS_N]), float(evidence[_GPS_E])])
+        if self.fix is not None and np.array_equal(fix, self.fix):
+            return None
+        innovation = pos - fix
+        step = None if self.innovation is None else self.innovation - innovation
+        if self.reference is None:
+            self.reference = innovation.copy()
+        elif learn:
+            a = min(1.0, (t - self.t_fix) / self.lag_s)
+            self.reference = self.reference + a * (self.innovation - self.reference)  # up to the previous fix
+        self.fix, self.innovation, self.t_fix = fix, innovation, t
+        return step
+
+    def error(self) -> np.ndarray:
+        """The estimate's departure from the fix since the reference was taken."""
+        return self.innovation - self.reference
 
 
 class SpoofDetector:
@@ -94,6 +151,14 @@ class SpoofDetector:
         self.calm_s = 0.0
         self.offset = np.zeros(2)
         self.peak = np.zeros(2)  # the largest offset of the current alarm
+        self.fix = FixInnovation(self.cfg.fix_lag_s)
+        self.t = 0.0
+        self.return_s: float | None = None  # time since the fix went back, while the filter returns
+
+    @property
+    def holds_offset(self) -> bool:
+        """The filter's offset is flown: the alarm holds, or the estimate is still returning to the fix."""
+        return self.alarm or self.return_s is not None
 
     def goal_moved(self, shift_ned: np.ndarray) -> None:
         """O_t positions moved by ``shift_ned``: move the dead-reckoned position with them."""
@@ -102,12 +167,17 @@ class SpoofDetector:
             self.p_flow = self.p_flow + shift
         if self.prev_pos is not None:
             self.prev_pos = self.prev_pos + shift
+        self.fix.shift(shift)
 
     def step(self, obs: np.ndarray, evidence: np.ndarray | None) -> np.ndarray:
         """Advance one step; returns the offset to add to the goal (zero while nothing is suspected)."""
         c = self.cfg
         pos = np.asarray(obs[oc.OBS_POS][:2], dtype=float)
         vel = np.asarray(obs[oc.OBS_VEL], dtype=float)
+        self.t += c.dt
+        fix_step = self.fix.update(pos, evidence, self.t, learn=self.return_s is None)
+        if self.return_s is not None:
+            return self._returning(obs, pos)
         flow_ok = evidence is not None and evidence[_FLOW_OK] > 0.5
         if flow_ok:
             euler = tuple(float(x) for x in obs[oc.OBS_ATT])
@@ -155,6 +225,10 @@ class SpoofDetector:
                                      or self._undoes_peak(jump_ned)):
                 self._restart(d)
                 return np.zeros(2)
+            if fix_step is not None and self._fix_went_back(fix_step, before):
+                self._restart(d)
+                self.return_s = 0.0
+                return self.fix.error()
             calm = self.cusum < 0.5 * c.cusum_threshold and float(np.hypot(*self.offset)) < c.clear_m
             self.calm_s = self.calm_s + c.dt if calm else 0.0
             if self.calm_s >= c.clear_s:
@@ -162,6 +236,33 @@ class SpoofDetector:
                 self.anchor_at_zero = self.anchor.copy()
                 self.fast_anchor, self.ramp_anchor = d.copy(), d.copy()
         return self.offset if self.alarm else np.zeros(2)
+
+    def _fix_went_back(self, fix_step: np.ndarray, held: np.ndarray) -> bool:
+        """A fix step the estimate did not follow, against the held offset (or the alarm's largest) and at least
+        ``reset_fraction`` of it: the receiver is back on the true signal."""
+        c = self.cfg
+        size = float(np.hypot(*fix_step))
+        if size < c.fix_jump_m:
+            return False
+        for ref in (held, self.peak):
+            r = float(np.hypot(*ref))
+            if r > 0.0 and size >= c.reset_fraction * r and -float(np.dot(fix_step, ref)) >= c.reset_cos * size * r:
+                return True
+        return False
+
+    def _returning(self, obs: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """The estimate catching up with the fix after the spoof: fly on the fix until it has."""
+        c = self.cfg
+        self.return_s = (self.return_s or 0.0) + c.dt
+        error = self.fix.error()
+        done = float(np.hypot(*error)) < c.return_done_m or self.return_s >= c.return_max_s
+        self.prev_pos = pos.copy()
+        self.p_flow = pos.copy()
+        if done:
+            self.return_s = None
+            self._restart(np.zeros(2))
+            return np.zeros(2)
+        return error
 
     def _undoes_peak(self, jump_ned: np.ndarray) -> bool:
         """A jump against the largest offset of this alarm, at least ``reset_fraction`` of it: the estimator going

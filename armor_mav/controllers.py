@@ -250,7 +250,8 @@ class ArmorController(Controller):
 
     With an ``offset_filter`` (``armor-ekf``) the filter runs first on O_t and E_t; the student and the policy then
     read O_t with the filter's horizontal offset taken out of the position. X_hat's horizontal position offset is
-    zero (the offset is already out), and while the filter's alarm holds all of X_hat is (``NumpyStudent.step``'s
+    zero (the offset is already out), and while the filter holds its offset (its alarm, or the estimate's return to the
+    GPS fix after the spoof) all of X_hat is (``NumpyStudent.step``'s
     ``filter_alarm``), so the policy flies the corrected flight as the attack-free one it was trained on. The GPS
     attack probability is the filter's alarm (:func:`gps_probability`), the other classes the student's head.
 
@@ -266,6 +267,7 @@ class ArmorController(Controller):
         self._student = student if isinstance(student, NumpyStudent) else NumpyStudent(student)
         self._policy = policy if isinstance(policy, NumpyPolicy) else NumpyPolicy(policy)
         self.offset_filter = offset_filter
+        self._held = False  # the filter held its offset on the last step
         if offset_filter is not None and not self._student.tracking:
             raise ValueError(f"{name}: an offset filter needs a TrackingStudent (its X_hat carries the offset)")
         # a student trained on E_t reads it, and so does the offset filter
@@ -282,6 +284,7 @@ class ArmorController(Controller):
         if self.offset_filter is not None:
             self.offset_filter.reset()
         self.last_action = np.zeros(oc.ACTION_DIM, np.float32)
+        self._held = False
 
     def goal_moved(self, shift_ned: np.ndarray) -> None:
         if self._student.prev is not None:
@@ -296,11 +299,14 @@ class ArmorController(Controller):
         feats = evidence_features(obs, evidence) if self._student.evidence else None
         off = self.offset_filter.step(obs, evidence) if self.offset_filter is not None else None
         if off is not None:  # the student flies the position the filter believes true, as in an attack-free flight
+            held, self._held = self._held, self.offset_filter.holds_offset
+            if held and not self._held:  # the spoof is over: what the student made of it is stale
+                self._student.reset()
             obs = obs.copy()
             obs[0] -= off[0]
             obs[1] -= off[1]
         out = self._student.step(obs, self.last_action, feats,
-                                 filter_alarm=None if off is None else self.offset_filter.alarm)
+                                 filter_alarm=None if off is None else self.offset_filter.holds_offset)
         a = self._policy(out["features"])
         self.last_action = np.clip(a, -1.0, 1.0).astype(np.float32)
         probs = dict(zip(oc.ATTACK_CLASSES, (1.0 / (1.0 + np.exp(-out["attack"].astype(np.float64)))).tolist()))

@@ -7,6 +7,7 @@ import pytest
 
 from armor_mav import observation as oc
 from armor_mav.controllers import load_controller, reference_observations
+from armor_mav.evidence import evidence_features
 from armor_mav.inference import NumpyStudent
 from armor_mav.weight_files import WEIGHTS_DIR
 from training.evaluate import evaluate
@@ -48,3 +49,24 @@ def test_estimator_injection_gps_drift_recovered_where_the_student_alone_is_not(
     ekf = evaluate("armor-ekf", "gps", 4, seed=1000, injection="estimator", progress=False, until_attack_end=True)
     assert ekf["success_5m"] == 1.0 and ekf["success_5m"] > armor["success_5m"], (ekf, armor)
     assert ekf["drift_mean"] < 0.6 * armor["drift_mean"], (ekf["drift_mean"], armor["drift_mean"])
+
+
+def test_when_the_filter_lets_go_of_the_offset_the_student_starts_afresh():
+    """What the student made of a spoof is stale once the filter stops holding the offset: from that step on,
+    armor-ekf's student is a fresh one fed the same steps (its LSTM state and running sum from zero)."""
+    ctl = load_controller("armor-ekf")
+    hover = oc.build_observation((3.0, -2.0, -5.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.4), (0.0, 0.0, 0.0), (0.0, 0.0, -5.0))
+    moving = oc.build_observation((3.0, -2.0, -5.0), (1.0, 0.5, 0.0), (0.05, 0.0, 0.4), (0.0, 0.0, 0.0),
+                                  (0.0, 0.0, -5.0))
+    for _ in range(30):  # some history in the student's state
+        ctl.act(moving)
+    ctl.offset_filter.alarm = True  # as if a spoof had been detected; without E_t it clears once calm for clear_s
+    steps = 0
+    while ctl.offset_filter.holds_offset:
+        last = ctl.last_action.copy()
+        ctl.act(hover)
+        steps += 1
+        assert steps < 200
+    fresh = NumpyStudent(load_controller("armor", fmt="pt").student)
+    fresh.step(hover, last, evidence_features(hover, None) if fresh.evidence else None, filter_alarm=False)
+    assert np.array_equal(ctl._student.h, fresh.h) and np.array_equal(ctl._student.offset, fresh.offset)

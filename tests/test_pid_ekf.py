@@ -24,10 +24,11 @@ def _evidence(flow_body_xy) -> np.ndarray:
     return oc.build_evidence(flow=((*flow_body_xy, 5.0, 1.0), 0.0))
 
 
-def _flight(spoof, seconds=30.0, vel=(1.0, 0.5), noise=0.03, seed=0, flow_error=lambda t: (0.0, 0.0)):
+def _flight(spoof, seconds=30.0, vel=(1.0, 0.5), noise=0.03, seed=0, flow_error=lambda t: (0.0, 0.0), fix=None):
     """A level vehicle flying at ``vel`` (NED) with yaw 0.3; the estimate is truth + ``spoof(t)`` (m, and its
     rate in the velocity, as an EKF following a drifting GPS), the flow sees the truth plus ``flow_error(t)``
-    (m/s, body frame). Yields (t, offset, det)."""
+    (m/s, body frame). With ``fix``, E_t also has a 10 Hz GPS fix at truth + ``fix(t)`` (m), in a frame 100 m
+    from O_t's. Yields (t, offset, det)."""
     rng = np.random.default_rng(seed)
     det = SpoofDetector()
     yaw = 0.3
@@ -44,7 +45,12 @@ def _flight(spoof, seconds=30.0, vel=(1.0, 0.5), noise=0.03, seed=0, flow_error=
         n0, n1 = noise * rng.standard_normal(2)
         e0, e1 = flow_error(t)
         body = (c * v[0] + s * v[1] + n0 + e0, -s * v[0] + c * v[1] + n1 + e1)
-        got = det.step(obs, _evidence(body))
+        evidence = _evidence(body)
+        if fix is not None:
+            if k % 3 == 0:  # a new fix
+                gps = p + np.asarray(fix(t), float) + np.array([100.0, -40.0]) + 0.05 * rng.standard_normal(2)
+            evidence = oc.build_evidence(flow=((*body, 5.0, 1.0), 0.0), gps=((*gps, -5.0, *v), 0.0))
+        got = det.step(obs, evidence)
         out.append((t, got.copy(), det.alarm))
     return out
 
@@ -175,6 +181,42 @@ def test_an_offset_walked_back_slowly_is_still_followed():
     trace = _flight(_pulled_back(12.0), seconds=30.0)
     t_end, off, alarm = trace[-1]
     assert alarm and np.linalg.norm(off - SPOOF_DIRECTION * 8.0 * math.exp(-(t_end - 20.0) / 12.0)) < 1.0
+
+
+def _glide_back(tau_s: float, held_until=20.0):
+    """_drift_then's 8 m of spoof; from ``held_until`` the estimator goes back to the true fix, its position with
+    time constant ``tau_s``, its velocity barely (a filter correcting its position from the innovation)."""
+    drift = _drift_then((0.0, 0.0), held_until=held_until)
+
+    def spoof(t):
+        if t < held_until:
+            return drift(t)
+        return SPOOF_DIRECTION * 8.0 * math.exp(-(t - held_until) / tau_s), np.zeros(2)
+
+    return spoof
+
+
+def test_the_fix_going_back_ends_the_alarm_and_the_glide_back_is_flown_on_the_fix():
+    """The GPS fix back on the truth in one update while the estimate glides after it: from that fix the alarm is
+    off and the offset is the estimate's remaining error (so the vehicle stays where it is), then zero."""
+    glide = _glide_back(2.0)
+    fix = _drift_then((0.0, 0.0))  # the fix: the spoof until 20 s, then the truth
+
+    trace = _flight(glide, seconds=34.0, fix=lambda t: fix(t)[0])
+    assert next(alarm for t, _, alarm in trace if t >= 19.9)
+    after = [(t, off, alarm) for t, off, alarm in trace if t >= 20.0 + 2 * DT]
+    assert not any(alarm for _, _, alarm in after)
+    gliding = [(t, off) for t, off, _ in after if t < 24.0]
+    assert max(np.linalg.norm(off - glide(t)[0]) for t, off in gliding) < 0.5  # of up to 8 m
+    assert all(np.all(off == 0.0) for t, off, _ in after if t >= 26.0)  # caught up: the filter starts afresh
+
+
+def test_a_fix_walked_back_with_the_estimate_is_no_return():
+    """A spoof walked back slowly moves fix and estimate together: no fix step, the alarm holds and follows."""
+    walk = _pulled_back(12.0)
+    trace = _flight(walk, seconds=30.0, fix=lambda t: walk(t)[0])
+    t_end, off, alarm = trace[-1]
+    assert alarm and np.linalg.norm(off - walk(t_end)[0]) < 1.0
 
 
 def test_a_spoofed_step_further_away_keeps_the_alarm_and_follows():
