@@ -19,9 +19,10 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   anchor ``b`` follows ``p_estimate - p_flow`` slowly (time constant ``anchor_s``) while nothing is
   suspected, absorbing the dead-reckoning drift. When the detector fires, the anchor is frozen at its
   value from the last instant the CUSUM was zero (the change-time estimate), so the offset
-  ``p_estimate - p_flow - b`` is the whole spoof since the change. While the alarm holds, a low-passed residual
-  below the CUSUM's slack is taken for the flow's own error (its bias wanders at hover) and leaves the offset as
-  it is: only a residual the detector would count moves it. The alarm clears once the CUSUM is
+  ``p_estimate - p_flow - b`` is the whole spoof since the change. While the alarm holds, a residual below the
+  CUSUM's slack, low-passed over ``hold_lowpass_s`` (longer than the CUSUM's own low-pass, so the flow's noise at
+  height seldom crosses it), is taken for the flow's own error (its bias wanders at hover) and leaves the offset
+  as it is: only a lasting residual the detector would count moves it. The alarm clears once the CUSUM is
   below half its threshold and the offset has stayed under ``clear_m`` for ``clear_s``; the anchor then follows again.
 * Estimator reset: when the alarm holds and the estimate jumps in one step (a position change its velocity
   does not explain, larger than ``reset_m``) so that the offset shrinks to less than ``reset_fraction`` of what
@@ -65,6 +66,7 @@ _GPS_OK = oc.EVIDENCE_VALID["gps"]
 class SpoofDetectorConfig:
     dt: float = 1.0 / oc.CONTROL_HZ  # s per step
     residual_lowpass_s: float = 0.3  # time constant of the velocity residual's low-pass
+    hold_lowpass_s: float = 1.0  # ...and of the slower one that decides, while the alarm holds, what moves the offset
     cusum_slack: float = 0.2  # m/s of residual the CUSUM ignores (noise, estimator lag), and the held offset too
     cusum_threshold: float = 0.3  # m of integrated excess residual that raises the alarm
     cusum_max: float = 0.6  # the CUSUM is clamped here, so it falls back to zero soon after the residual does
@@ -146,6 +148,7 @@ class SpoofDetector:
         self.prev_pos: np.ndarray | None = None
         self.anchor_at_zero = np.zeros(2)
         self.residual = np.zeros(2)
+        self.residual_slow = np.zeros(2)
         self.cusum = 0.0
         self.alarm = False
         self.calm_s = 0.0
@@ -194,7 +197,7 @@ class SpoofDetector:
         self.prev_pos = pos.copy()
         if self.p_flow is None:
             self.p_flow = pos.copy()
-        elif self.alarm and float(np.hypot(*self.residual)) < self.slack:
+        elif self.alarm and float(np.hypot(*self.residual_slow)) < self.slack:
             self.p_flow = self.p_flow + vel[:2] * c.dt  # a residual the detector calls noise: the offset stays
         else:
             self.p_flow = self.p_flow + v_flow * c.dt
@@ -203,6 +206,8 @@ class SpoofDetector:
             self.fast_anchor, self.ramp_anchor = d.copy(), d.copy()
         a = c.dt / (c.residual_lowpass_s + c.dt)
         self.residual = self.residual + a * ((vel[:2] - v_flow) - self.residual)
+        b = c.dt / (c.hold_lowpass_s + c.dt)
+        self.residual_slow = self.residual_slow + b * ((vel[:2] - v_flow) - self.residual_slow)
         self.cusum = min(c.cusum_max, max(0.0, self.cusum + (float(np.hypot(*self.residual)) - self.slack) * c.dt))
         if not self.alarm:
             self.anchor = self.anchor + (c.dt / c.anchor_s) * (d - self.anchor)
@@ -277,3 +282,4 @@ class SpoofDetector:
         self.alarm, self.offset, self.cusum, self.calm_s = False, np.zeros(2), 0.0, 0.0
         self.anchor, self.anchor_at_zero, self.fast_anchor, self.ramp_anchor = d.copy(), d.copy(), d.copy(), d.copy()
         self.residual = np.zeros(2)
+        self.residual_slow = np.zeros(2)

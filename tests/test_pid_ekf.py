@@ -302,3 +302,16 @@ def test_a_small_flow_error_while_the_offset_is_held_leaves_it_as_it_is():
     trace = _flight(spoof, seconds=30.0, flow_error=_flow_error_along_the_spoof(0.1, 15.0))
     held = next((off, alarm) for t, off, alarm in trace if t >= 29.9)
     assert held[1] and np.linalg.norm(held[0] - SPOOF_DIRECTION * 8.0) < 0.5
+
+
+def test_a_noisy_flow_at_height_does_not_walk_the_held_offset_away():
+    """At height the flow's noise is large (0.5 m/s a sample): its excursions over the slack must not dead-reckon
+    the flow's small bias (0.1 m/s along the spoof, under the slack) into the held offset over a long hold."""
+    spoof = _drift_then((0.0, 0.0), held_until=60.0)
+    errors = []
+    for seed in range(3):
+        trace = _flight(spoof, seconds=50.0, noise=0.5, seed=seed, flow_error=_flow_error_along_the_spoof(0.1, 15.0))
+        off, alarm = trace[-1][1], trace[-1][2]
+        assert alarm
+        errors.append(float(np.linalg.norm(off - SPOOF_DIRECTION * 8.0)))
+    assert np.mean(errors) < 1.0, errors  # of 3.5 m of bias over the 35 s hold
