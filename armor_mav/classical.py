@@ -33,9 +33,10 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   reckoning may meanwhile have let the held offset decay (a wandering flow bias at height).
 
 * The fix going back: while the alarm holds, a GPS fix that moves, in one update, unlike the estimate (a step the
-  estimate's own motion does not explain, at least ``fix_jump_m``) against the held offset and by at least
-  ``reset_fraction`` of it, is the receiver back on the true signal: the spoof has stopped. The alarm clears and
-  the filter returns: until the estimate has caught up with the fix (within ``return_done_m``, or after
+  estimate's own motion does not explain, at least ``fix_jump_m``) against the held offset (within ``fix_cos``)
+  and by at least ``reset_fraction`` of what the offset holds beyond ``fix_slack_m`` (what the GPS's wander and
+  the dead reckoning may have put into it), is the receiver back on the true signal: the spoof has stopped. The
+  alarm clears and the filter returns: until the estimate has caught up with the fix (within ``return_done_m``, or after
   ``return_max_s``), the offset is the estimate minus the fix (:class:`FixInnovation`, less what it was before the
   jump: the estimator's lag and any difference of frames), then the filter starts afresh. The estimator's glide
   back to the fix is therefore neither held as an offset nor read as a new spoof. This needs E_t's GPS block; the
@@ -84,6 +85,8 @@ class SpoofDetectorConfig:
     clear_s: float = 3.0  # ...for this long, with the CUSUM at zero
     fix_jump_m: float = 1.0  # a GPS fix step the estimate does not follow, at least this large, against the offset...
     fix_lag_s: float = 1.0  # ...measured from the estimate-minus-fix innovation, low-passed with this time constant
+    fix_slack_m: float = 2.0  # what the held offset may be wrong by (GPS wander, dead reckoning): the step must
+    fix_cos: float = 0.5  # undo reset_fraction of the rest, and point against the offset within this cosine
     return_done_m: float = 0.5  # the return ends once the estimate is this close to the fix...
     return_max_s: float = 15.0  # ...or after this long (an estimator that rejects the fix resets after a few s)
 
@@ -244,14 +247,15 @@ class SpoofDetector:
 
     def _fix_went_back(self, fix_step: np.ndarray, held: np.ndarray) -> bool:
         """A fix step the estimate did not follow, against the held offset (or the alarm's largest) and at least
-        ``reset_fraction`` of it: the receiver is back on the true signal."""
+        ``reset_fraction`` of what it holds beyond ``fix_slack_m``: the receiver is back on the true signal."""
         c = self.cfg
         size = float(np.hypot(*fix_step))
         if size < c.fix_jump_m:
             return False
         for ref in (held, self.peak):
             r = float(np.hypot(*ref))
-            if r > 0.0 and size >= c.reset_fraction * r and -float(np.dot(fix_step, ref)) >= c.reset_cos * size * r:
+            if (r > 0.0 and size >= c.reset_fraction * (r - c.fix_slack_m)
+                    and -float(np.dot(fix_step, ref)) >= c.fix_cos * size * r):
                 return True
         return False
 

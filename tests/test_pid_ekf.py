@@ -315,3 +315,38 @@ def test_a_noisy_flow_at_height_does_not_walk_the_held_offset_away():
         assert alarm
         errors.append(float(np.linalg.norm(off - SPOOF_DIRECTION * 8.0)))
     assert np.mean(errors) < 1.0, errors  # of 3.5 m of bias over the 35 s hold
+
+
+def test_the_fix_going_back_ends_an_alarm_whose_offset_dead_reckoning_has_made_wrong():
+    """A 1.5 m spoof, then 3 m of flow error dead-reckoned into the held offset at 60 degrees to it: the offset
+    held (4 m) is mostly the flow's error. The spoof's end (the fix back by 1.5 m, against it) still ends the alarm:
+    only what the offset holds beyond what the GPS's wander and the dead reckoning may explain must be undone."""
+    u = SPOOF_DIRECTION
+    c60, s60 = 0.5, math.sqrt(3.0) / 2.0
+    v = np.array([c60 * u[0] - s60 * u[1], s60 * u[0] + c60 * u[1]])  # u turned by 60 degrees
+
+    def spoof(t):
+        if t < 5.0:
+            return np.zeros(2), np.zeros(2)
+        if t < 6.5:
+            return u * (t - 5.0), u
+        if t < 30.0:
+            return u * 1.5, np.zeros(2)
+        return u * 1.5 * math.exp(-(t - 30.0) / 2.0), np.zeros(2)  # the estimator gliding back to the fix
+
+    yaw = 0.3
+
+    def flow_error(t):  # the flow reads 0.3 m/s against v for 10 s: p_flow falls behind by 3 m, the offset gains 3 v
+        if not 12.0 <= t < 22.0:
+            return 0.0, 0.0
+        n, e = -0.3 * v
+        return math.cos(yaw) * n + math.sin(yaw) * e, -math.sin(yaw) * n + math.cos(yaw) * e
+
+    def fix(t):  # the spoofed fix, back on the truth at 30 s
+        return u * 1.5 if 5.0 <= t < 30.0 else np.zeros(2)
+
+    trace = _flight(spoof, seconds=40.0, flow_error=flow_error, fix=fix)
+    held = next(off for t, off, _ in trace if t >= 29.9)
+    assert np.linalg.norm(held - (1.5 * u + 3.0 * v)) < 0.7  # what the filter holds: mostly the flow's error
+    assert not any(alarm for t, _, alarm in trace if t >= 30.2)
+    assert all(np.all(off == 0.0) for t, off, _ in trace if t >= 38.0)
