@@ -183,7 +183,7 @@ class SpoofDetector:
         self.t += c.dt
         fix_step = self.fix.update(pos, evidence, self.t, learn=self.return_s is None)
         if self.return_s is not None:
-            return self._returning(obs, pos)
+            return self._returning(pos)
         flow_ok = evidence is not None and evidence[_FLOW_OK] > 0.5
         if flow_ok:
             euler = tuple(float(x) for x in obs[oc.OBS_ATT])
@@ -259,7 +259,7 @@ class SpoofDetector:
                 return True
         return False
 
-    def _returning(self, obs: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    def _returning(self, pos: np.ndarray) -> np.ndarray:
         """The estimate catching up with the fix after the spoof: fly on the fix until it has."""
         c = self.cfg
         self.return_s = (self.return_s or 0.0) + c.dt
