@@ -38,13 +38,14 @@ def test_demo_flight_armor_alerts_through_a_spoof_of_the_autopilot_estimator(tmp
 
 def test_demo_flight_armor_ekf_arrives_through_the_spoof_and_stays(tmp_path):
     """The same main job flown by armor-ekf: inside 5 m of the goal when the ground station's spoof stops, no
-    fly-away after it, and the GPS alert raised. Measured on a quiet machine: 3.0-3.1 m when the spoof stops, the
-    worst after it 0.5-0.6 m more (the target is at most 1 m more); before the safety layer judged jumps against
-    the estimate, the estimator's reset flew it 3.3 m further. The bound here is 2 m: on a loaded machine a late
-    tick is held, and a hold moves the vehicle."""
+    fly-away after it, and the GPS alert raised, then cleared once the spoof has stopped. The issue's bound on the
+    excursion is 1 m; the one here is 2 m: on a loaded machine a late tick is held, and a hold moves the vehicle
+    (measured figures: RESULTS.md)."""
     (r,) = run_demo(tmp_path, controllers=("armor-ekf",), printer=lambda _: None)
     assert r.exit_code == 0 and r.summary["attacks"][0]["end"] is not None, r.summary
     assert any(a.startswith("ARMOR: GPS spoofing suspected") for a in r.alerts), r.alerts
+    last = max(i for i, a in enumerate(r.alerts) if a.startswith("ARMOR: GPS spoofing suspected"))
+    assert "ARMOR: GPS spoofing cleared" in r.alerts[last:], r.alerts  # the spoof's end recognised, the alert let go
     assert r.true_error_attack_end_m < 5.0, r
     assert r.worst_true_error_after_m <= r.true_error_attack_end_m + 2.0, r
     assert r.true_error_end_m < 3.0, r
