@@ -133,6 +133,13 @@ class FixInnovation:
         return self.innovation - self.reference
 
 
+def undoes(step: np.ndarray, offset: np.ndarray, fraction: float, cos: float, slack: float = 0.0) -> bool:
+    """Whether ``step`` goes back against ``offset`` (within the cosine ``cos``) by at least ``fraction`` of what
+    the offset holds beyond ``slack``."""
+    size, r = float(np.hypot(*step)), float(np.hypot(*offset))
+    return r > 0.0 and size >= fraction * (r - slack) and -float(np.dot(step, offset)) >= cos * size * r
+
+
 class SpoofDetector:
     """Per step: O_t and E_t in, the horizontal position offset (m, estimate minus truth) and the alarm out."""
 
@@ -249,15 +256,9 @@ class SpoofDetector:
         """A fix step the estimate did not follow, against the held offset (or the alarm's largest) and at least
         ``reset_fraction`` of what it holds beyond ``fix_slack_m``: the receiver is back on the true signal."""
         c = self.cfg
-        size = float(np.hypot(*fix_step))
-        if size < c.fix_jump_m:
+        if float(np.hypot(*fix_step)) < c.fix_jump_m:
             return False
-        for ref in (held, self.peak):
-            r = float(np.hypot(*ref))
-            if (r > 0.0 and size >= c.reset_fraction * (r - c.fix_slack_m)
-                    and -float(np.dot(fix_step, ref)) >= c.fix_cos * size * r):
-                return True
-        return False
+        return any(undoes(fix_step, ref, c.reset_fraction, c.fix_cos, c.fix_slack_m) for ref in (held, self.peak))
 
     def _returning(self, pos: np.ndarray) -> np.ndarray:
         """The estimate catching up with the fix after the spoof: fly on the fix until it has."""
@@ -276,10 +277,7 @@ class SpoofDetector:
     def _undoes_peak(self, jump_ned: np.ndarray) -> bool:
         """A jump against the largest offset of this alarm, at least ``reset_fraction`` of it: the estimator going
         back, even where the flow's dead reckoning has since let the held offset decay."""
-        peak = float(np.hypot(*self.peak))
-        jump = float(np.hypot(*jump_ned))
-        return (peak > 0.0 and jump >= self.cfg.reset_fraction * peak
-                and -float(np.dot(jump_ned, self.peak)) >= self.cfg.reset_cos * jump * peak)
+        return undoes(jump_ned, self.peak, self.cfg.reset_fraction, self.cfg.reset_cos)
 
     def _restart(self, d: np.ndarray) -> None:
         """The estimator went back to the truth: clear the alarm and start the offset afresh from residual ``d``."""
