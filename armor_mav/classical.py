@@ -10,7 +10,8 @@ What a careful engineer writes instead of a network (``pid-ekf`` in :mod:`armor_
   ramp test against a slower one (``ramp_s``, ``ramp_m``), for a fix that drags the position but not the
   velocity (a stair of small steps, an autopilot's GPS-glitch parameter ramped by an attack tool).
 * Flow calibration (:mod:`armor_mav.flow_calibration`): while the alarm does not hold and the residual is within
-  the slack, a per-axis scale and bias of the flow are learnt against the estimate's body velocity; the flow is
+  the slack, the angle between the flow's axes and the estimate's (its heading error; slowly, at cruise) and a
+  per-axis scale and bias of the flow are learnt against the estimate's body velocity; the flow is
   corrected with them before anything else reads it. What the calibration does not yet know widens the slack
   (in quadrature, ``scale_sigmas`` of its standard deviation), so the flow's scale error at the first cruise of a
   flight is learnt, not taken for a spoof. When the alarm rises, the calibration goes back to what it was at

@@ -1,12 +1,19 @@
-"""The optical flow's own error, learnt in flight: a per-axis scale and bias in the body frame.
+"""The optical flow's own error, learnt in flight: a heading misalignment, then a per-axis scale and bias.
 
 A flow sensor reads ``flow = scale * v + bias + noise`` on each body axis (the scale error is a few percent
-per flight, from the lens and the range finder; the bias wanders slowly). While nothing is suspected, the
-estimate's body velocity stands in for ``v`` and a two-state Kalman filter per axis learns ``scale`` and
-``bias``; :meth:`FlowCalibration.correct` then turns a flow reading back into a velocity. Unlike a bias learnt
-at one speed, the scale carries over to other speeds, and the filter says how well it knows both
-(:meth:`FlowCalibration.velocity_std`), so a detector can widen its tolerance while the scale is not yet
-learnt (at the first acceleration of a flight) instead of taking the scale error for a spoof.
+per flight, from the lens and the range finder; the bias wanders slowly), turned by the angle ``theta`` between
+its axes and those of the estimate that resolves ``v`` (mostly the estimate's own heading error: a disturbed
+magnetometer and a gyro bias turn the estimate's body frame a few degrees away from the flow's). While nothing is
+suspected, the estimate's body velocity stands in for ``v``. At cruise speed the angle is learnt as a slow
+low-pass (``theta_s``) of the angle between the flow and that velocity; then, on the flow turned back by it, a
+two-state Kalman filter per axis learns ``scale`` and ``bias``. :meth:`FlowCalibration.correct` turns a flow
+reading back into a velocity. Unlike a bias learnt at one speed, scale and angle carry over to other speeds and
+headings (a per-axis scale and bias take a misalignment out in one direction of flight only, and put it back
+twice at the next turn), and the filter says how well it knows scale and bias
+(:meth:`FlowCalibration.velocity_std`), so a detector can widen its tolerance while they are not yet learnt (at
+the first acceleration of a flight) instead of taking the scale error for a spoof. The angle is learnt slowly on
+purpose: a spoof at cruise puts a residual across the track just as a misalignment does, and a fast learner
+(one Kalman filter with the angle as a fifth state, tried) took slow spoofs for it.
 """
 
 from __future__ import annotations
@@ -26,6 +33,9 @@ class FlowCalibrationConfig:
     lag_noise: float = 0.05  # m/s of it correlated over ``lag_s`` (the estimate's lag, the GPS velocity's error)...
     lag_s: float = 1.0  # ...so those samples are not each worth a new one
     gate: float = 4.0  # innovations beyond this many standard deviations (of one sample) are not learnt from
+    theta_s: float = 20.0  # s, time constant of the heading misalignment's estimate (learnt at cruise only)...
+    theta_speed: float = 2.0  # m/s, ...above this body speed
+    theta_limit: float = 0.2  # rad, the misalignment estimate stays within +- this
 
 
 class FlowCalibration:
@@ -40,18 +50,31 @@ class FlowCalibration:
         self.scale = [1.0, 1.0]
         self.bias = [0.0, 0.0]
         self.cov = [[c.scale_std ** 2, 0.0, c.bias_std ** 2] for _ in range(2)]
+        self.theta = 0.0
 
     def state(self) -> tuple:
         """What :meth:`restore` needs to go back to this instant."""
-        return (tuple(self.scale), tuple(self.bias), tuple(tuple(c) for c in self.cov))
+        return (tuple(self.scale), tuple(self.bias), tuple(tuple(c) for c in self.cov), self.theta)
 
     def restore(self, state: tuple) -> None:
-        scale, bias, cov = state
+        scale, bias, cov, self.theta = state
         self.scale, self.bias, self.cov = list(scale), list(bias), [list(c) for c in cov]
+
+    def _turn(self, flow_body: tuple[float, float], angle: float) -> tuple[float, float]:
+        ca, sa = math.cos(angle), math.sin(angle)
+        return ca * flow_body[0] - sa * flow_body[1], sa * flow_body[0] + ca * flow_body[1]
 
     def update(self, flow_body: tuple[float, float], vel_body: tuple[float, float]) -> None:
         """Learn from one flow reading and the estimate's body velocity at the same instant."""
         c = self.cfg
+        vx, vy = vel_body
+        speed2 = vx * vx + vy * vy
+        fx, fy = flow_body
+        if speed2 > c.theta_speed ** 2 and math.hypot(fx - vx, fy - vy) < c.gate * c.noise:
+            seen = math.atan2(vx * fy - vy * fx, vx * fx + vy * fy)  # the flow's direction less the estimate's
+            self.theta += (c.dt / c.theta_s) * (seen - self.theta)
+            self.theta = min(c.theta_limit, max(-c.theta_limit, self.theta))
+        flow_body = self._turn(flow_body, -self.theta)
         n2 = c.noise ** 2
         r = n2 + c.lag_noise ** 2 * max(1.0, c.lag_s / c.dt)  # per update: the correlated part counts lag_s / dt times
         q_bias = r * (c.dt / c.bias_s) ** 2  # the random walk whose steady gain is dt / bias_s
@@ -74,6 +97,7 @@ class FlowCalibration:
 
     def correct(self, flow_body: tuple[float, float]) -> tuple[float, float]:
         """The body velocity a flow reading stands for."""
+        flow_body = self._turn(flow_body, -self.theta)
         return ((flow_body[0] - self.bias[0]) / self.scale[0], (flow_body[1] - self.bias[1]) / self.scale[1])
 
     def velocity_std(self, vel_body: tuple[float, float]) -> float:

@@ -27,7 +27,9 @@ from simulator.sensors import RawReadings, SensorConfig
 @dataclass(frozen=True)
 class EstimatorConfig:
     k_tilt: float = 0.5  # 1/s, accelerometer tilt correction
-    k_heading: float = 0.8  # 1/s, magnetometer heading correction
+    k_heading: float = 0.8  # 1/s, magnetometer heading correction, applied only on the physics step of a new
+    # magnetometer sample: on average k_heading * mag_hz / physics_hz (about 0.16/s at 48 of 240 Hz), so a gyro bias
+    # of 0.01 rad/s holds the heading about 3.5 degrees off
     gps_pos_gain: float = 0.35  # per GPS update (at SensorConfig.gps_hz)
     gps_vel_from_pos: float = 0.3  # velocity correction from position innovation (1/s per update)
     gps_vel_gain: float = 0.3

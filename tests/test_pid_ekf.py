@@ -91,6 +91,51 @@ def test_a_flow_scale_error_at_cruise_speed_is_learnt_not_alarmed():
     assert 15.0 < first < 16.5
 
 
+def _turning_flight(heading_error, turn_at=20.0, spoof_rate=(0.0, 0.0), spoof_from=1e9, seconds=45.0, seed=0):
+    """A level vehicle at 5 m/s that turns by 0.8 rad at ``turn_at`` (a carrot rounding a corner); the estimate's
+    yaw is ``heading_error(t)`` (rad) off the truth the flow sees (a disturbed magnetometer); from ``spoof_from``
+    the estimate drifts at ``spoof_rate`` (m/s). Yields (t, alarm)."""
+    rng = np.random.default_rng(seed)
+    det = SpoofDetector()
+    yaw = 0.3
+    c, s = math.cos(yaw), math.sin(yaw)
+    p, off = np.zeros(2), np.zeros(2)
+    out = []
+    for k in range(int(seconds / DT)):
+        t = k * DT
+        h = 0.5 if t < turn_at else -0.3
+        v = 5.0 * np.array([math.cos(h), math.sin(h)])
+        rate = np.asarray(spoof_rate, float) * (t >= spoof_from)
+        p, off = p + v * DT, off + rate * DT
+        obs = oc.build_observation((*(p + off), -5.0), (*(v + rate), 0.0), (0.0, 0.0, yaw + heading_error(t)),
+                                   (0.0, 0.0, 0.0), (20.0, 10.0, -5.0))
+        n0, n1 = 0.3 * rng.standard_normal(2)
+        body = (c * v[0] + s * v[1] + n0, -s * v[0] + c * v[1] + n1)
+        det.step(obs, _evidence(body))
+        out.append((t, det.alarm))
+    return out
+
+
+def _heading_error(t: float) -> float:
+    return 0.1 * min(1.0, t / 15.0)  # 6 degrees, grown as the estimate's heading wanders off
+
+
+def test_a_heading_error_learnt_on_a_long_leg_raises_no_alarm_at_the_turn_and_a_drift_is_still_caught():
+    """6 degrees between the estimate's heading and the flow's axes leave 0.5 m/s across the track at 5 m/s; the
+    per-axis scale and bias take it out along one direction only. Learnt as an angle over a 40 s leg, the turn
+    raises no alarm (the filter without the angle alarmed here); a drift after the turn is still caught."""
+    assert not any(alarm for _, alarm in _turning_flight(_heading_error, turn_at=40.0, seconds=60.0))
+    spoofed = _turning_flight(_heading_error, turn_at=40.0, spoof_rate=(0.6, -0.8), spoof_from=50.0, seconds=60.0)
+    first = next(t for t, alarm in spoofed if alarm)
+    assert 50.0 < first < 51.5
+
+
+@pytest.mark.xfail(strict=True, reason="a known limitation: the angle is learnt over 20 s (a fast learner took slow "
+                   "spoofs for it, RESULTS.md), so a turn soon after the heading error has grown still alarms")
+def test_a_heading_error_raises_no_alarm_at_an_early_turn():
+    assert not any(alarm for _, alarm in _turning_flight(_heading_error, turn_at=20.0))
+
+
 def test_a_drift_is_detected_and_its_offset_recovered_then_released():
     rate = np.array([0.6, -0.8])  # 1 m/s from t = 5 s, for 8 s; held until t = 20 s, then gone
 
