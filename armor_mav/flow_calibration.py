@@ -38,8 +38,15 @@ class FlowCalibrationConfig:
     theta_limit: float = 0.2  # rad, the misalignment estimate stays within +- this
 
 
+def turn(xy: tuple[float, float], angle: float) -> tuple[float, float]:
+    """``xy`` turned by ``angle`` (rad) about the body's z axis."""
+    ca, sa = math.cos(angle), math.sin(angle)
+    return ca * xy[0] - sa * xy[1], sa * xy[0] + ca * xy[1]
+
+
 class FlowCalibration:
-    """Per body axis (x, y), the state ``(scale, bias)`` and its covariance ``(p_ss, p_sb, p_bb)``."""
+    """The angle ``theta`` (rad); per body axis (x, y), the state ``(scale, bias)`` and its covariance
+    ``(p_ss, p_sb, p_bb)``."""
 
     def __init__(self, cfg: FlowCalibrationConfig) -> None:
         self.cfg = cfg
@@ -60,10 +67,6 @@ class FlowCalibration:
         scale, bias, cov, self.theta = state
         self.scale, self.bias, self.cov = list(scale), list(bias), [list(c) for c in cov]
 
-    def _turn(self, flow_body: tuple[float, float], angle: float) -> tuple[float, float]:
-        ca, sa = math.cos(angle), math.sin(angle)
-        return ca * flow_body[0] - sa * flow_body[1], sa * flow_body[0] + ca * flow_body[1]
-
     def update(self, flow_body: tuple[float, float], vel_body: tuple[float, float]) -> None:
         """Learn from one flow reading and the estimate's body velocity at the same instant."""
         c = self.cfg
@@ -74,7 +77,7 @@ class FlowCalibration:
             seen = math.atan2(vx * fy - vy * fx, vx * fx + vy * fy)  # the flow's direction less the estimate's
             self.theta += (c.dt / c.theta_s) * (seen - self.theta)
             self.theta = min(c.theta_limit, max(-c.theta_limit, self.theta))
-        flow_body = self._turn(flow_body, -self.theta)
+        flow_body = turn(flow_body, -self.theta)
         n2 = c.noise ** 2
         r = n2 + c.lag_noise ** 2 * max(1.0, c.lag_s / c.dt)  # per update: the correlated part counts lag_s / dt times
         q_bias = r * (c.dt / c.bias_s) ** 2  # the random walk whose steady gain is dt / bias_s
@@ -97,7 +100,7 @@ class FlowCalibration:
 
     def correct(self, flow_body: tuple[float, float]) -> tuple[float, float]:
         """The body velocity a flow reading stands for."""
-        flow_body = self._turn(flow_body, -self.theta)
+        flow_body = turn(flow_body, -self.theta)
         return ((flow_body[0] - self.bias[0]) / self.scale[0], (flow_body[1] - self.bias[1]) / self.scale[1])
 
     def velocity_std(self, vel_body: tuple[float, float]) -> float:
